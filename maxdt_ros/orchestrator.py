@@ -326,6 +326,10 @@ def _on_sigterm(signum, frame):  # pragma: no cover - signal handler
     raise _Stop()
 
 
+def _on_sigint(signum, frame):  # pragma: no cover - signal handler
+    raise KeyboardInterrupt()
+
+
 def _tail(text: str, lines: int = 15) -> str:
     return "\n".join("    " + s for s in text.rstrip().splitlines()[-lines:])
 
@@ -474,6 +478,9 @@ class Run:
                  f"discovery {self.discovery}" + (f", static peers {env['ROS_STATIC_PEERS']}" if self.exp.hosts else "")
                  + f"; writing {self.dir}")
         prev_term = signal.signal(signal.SIGTERM, _on_sigterm)
+        # installed explicitly: a process started by a non-interactive shell's `&` inherits SIGINT as
+        # SIG_IGN, and Python then never raises KeyboardInterrupt (the run would ignore every Ctrl-C)
+        prev_int = signal.signal(signal.SIGINT, _on_sigint)
         ctx = None
         rc = EXIT_FAILED
         try:
@@ -529,7 +536,7 @@ class Run:
                     else:
                         os.environ[k] = v
                 signal.signal(signal.SIGTERM, prev_term)
-                signal.signal(signal.SIGINT, signal.default_int_handler)
+                signal.signal(signal.SIGINT, prev_int)
         self.log(f"{self.status}: {self.dir} ({time.monotonic() - self.t0:.1f} s)")
         return rc
 

@@ -173,16 +173,19 @@ def test_graph_run_equals_the_in_process_run(tiny_run):
     assert _close(L["baseline"]["improve"]["mean_returns"], base.mean_returns) <= TOL
 
 
-@pytest.mark.xfail(strict=False, reason="known bug (open in issue 5/7 notes): on a fresh clone the orchestrator "
-                   "sometimes ignores the first SIGINT during a long run and stops only on the next signal")
 def test_sigint_to_the_orchestrator_leaves_no_child(graph, tmp_path):
+    """Started with SIGINT inherited as ignored (what a non-interactive shell's ``&`` does, and the
+    cause of the once-intermittent failure of this test), the orchestrator still stops on the first
+    SIGINT, and its nodes stop on theirs (no escalation to SIGTERM)."""
     g = graph
     cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "config" / "graph" / "tiny.yaml").read_text())
     cfg["name"] = "long"
     cfg["overrides"]["transfer"]["improve"]["iterations"] = 100000  # runs until interrupted
     path = tmp_path / "long.yaml"
     path.write_text(yaml.safe_dump(cfg))
-    proc = _orchestrate(g, str(path), tmp_path / "runs")
+    argv = [sys.executable, "-m", "maxdt_ros.cli", "run", str(path), "--out", str(tmp_path / "runs")]
+    proc = g.run_command([sys.executable, "-c", "import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                          f"os.execv(sys.executable, {argv!r})"], label="orchestrator")
     g.wait_until(lambda: "[target  ] target" in proc.log_text(), 120, "the target learner's first iterations",
                  procs=[proc])
     children = processes_with_env("ROS_DOMAIN_ID", str(g.domain_id))
@@ -197,6 +200,7 @@ def test_sigint_to_the_orchestrator_leaves_no_child(graph, tmp_path):
     res = json.loads((_run_dir(tmp_path / "runs") / "results.json").read_text())
     assert res["status"] == "interrupted" and res["partial"] is True
     assert res["learners"]["target"]["status"] == "interrupted"
+    assert {k: n["stopped_with"] for k, n in res["nodes"].items()} == {k: "SIGINT" for k in res["nodes"]}
     assert "Traceback" not in proc.log_text()
 
 

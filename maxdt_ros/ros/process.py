@@ -106,6 +106,10 @@ def node_env(domain_id: int | None = None, *, base: Mapping[str, str] | None = N
 
 
 def _child_setup() -> None:  # pragma: no cover - runs in the child
+    # a node must stop on SIGINT even where this process inherited SIGINT/SIGQUIT as ignored (a
+    # background job of a non-interactive shell): ignored dispositions survive exec
+    for sig in (signal.SIGINT, signal.SIGQUIT):
+        signal.signal(sig, signal.SIG_DFL)
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         PR_SET_PDEATHSIG = 1
