@@ -19,7 +19,8 @@ Three things live here:
   (up to 1 MiB) in memory and writes the summary and footer only on close, so a single
   rosbags MCAP file killed mid-run has no footer and rosbags cannot open it: hence the split.
 * Reading: :func:`bag_info`, :func:`iter_messages`, :func:`read_traces` (TrajectoryBatch
-  messages into ``(n, H+1, m)`` trace arrays), each failing with a :class:`BagError` that names
+  messages into ``(n, H+1, m)`` trace arrays, from one bag or a run folder's ``bag`` and
+  ``bag.resume<N>`` bags as one, exact copies of a batch read once), each failing with a :class:`BagError` that names
   the file and the problem (missing, not a bag, corrupt, no trajectories, inconsistent content).
 """
 
@@ -49,6 +50,7 @@ __all__ = [
     "bag_info",
     "iter_messages",
     "read_traces",
+    "bag_paths",
     "trajectory_topics",
     "serialize_trajectories",
     "write_traces",
@@ -568,6 +570,29 @@ def trajectory_topics(path) -> list[str]:
         reader.close()
 
 
+def bag_paths(path) -> list[Path]:
+    """The bags at ``path``: the bag itself, or, for a run folder (``maxdt run --record``), its
+    ``bag`` followed by ``bag.resume1``, ``bag.resume2``, ... (one per resume), in that order."""
+    p = Path(path)
+    if p.is_dir() and not (p / "metadata.yaml").is_file() and (p / "bag").is_dir():
+        def order(b: Path) -> int:
+            return 0 if b.name == "bag" else int(b.name[len("bag.resume"):])
+
+        found = [b for b in p.iterdir() if b.is_dir() and (b.name == "bag" or (
+            b.name.startswith("bag.resume") and b.name[len("bag.resume"):].isdigit()))]
+        return [_bag_dir(b) for b in sorted(found, key=order)]
+    return [_bag_dir(p)]
+
+
+def _digest(b: dict) -> bytes:
+    import hashlib
+
+    h = hashlib.sha1(f"{b['topic']}|{b['role']}|{b['iteration']}|{b['shape']}".encode())
+    for key in ("lengths", "states", "actions", "rewards"):
+        h.update(np.ascontiguousarray(b[key]).tobytes())
+    return h.digest()
+
+
 class Traces(NamedTuple):
     """Trajectories read from a bag. Unpacks as ``states, system, *rest``."""
 
@@ -583,6 +608,8 @@ class Traces(NamedTuple):
     topics: list
     messages: int  # TrajectoryBatch messages used
     path: str
+    bags: list  # the bags read, in order (several for a run folder with resumes)
+    duplicates: int  # batches skipped as exact copies of one read before (a resumed learner's re-publication)
 
     @property
     def n(self) -> int:
@@ -630,19 +657,28 @@ def read_traces(bag_path, role: str | None = None, *, domain: str | None = None,
                 topic: str | None = None, max_traces: int | None = None) -> Traces:
     """The TrajectoryBatch traces of a bag, concatenated in time order, as ``(n, H+1, m)`` arrays.
 
-    ``role`` / ``domain`` / ``system`` / ``topic`` select batches by their fields (default: all);
-    ``max_traces`` keeps the first N traces. The selection must hold one system and one shape
-    (horizon, m, k), else a :class:`BagError` lists what the bag holds.
+    ``bag_path``: a bag, or a run folder whose ``bag`` and ``bag.resume<N>`` bags are read as one,
+    in that order (see :func:`bag_paths`). A batch that is an exact copy of one read before (same
+    topic, role, iteration and arrays: what a resumed learner re-publishes) is skipped and counted
+    in ``duplicates``, so every rollout is read once. ``role`` / ``domain`` / ``system`` /
+    ``topic`` select batches by their fields (default: all); ``max_traces`` keeps the first N
+    traces. The selection must hold one system and one shape (horizon, m, k), else a
+    :class:`BagError` lists what the bag holds.
     """
     p = Path(bag_path)
-    reader = _reader(p)
-    try:
-        traj = sorted({c.topic for c in reader.connections if c.msgtype == TRAJECTORY_TYPE})
-        present = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
-    finally:
-        reader.close()
+    paths = bag_paths(p)
+    traj: set = set()
+    present = []
+    for bp in paths:
+        reader = _reader(bp)
+        try:
+            traj |= {c.topic for c in reader.connections if c.msgtype == TRAJECTORY_TYPE}
+            present += [f"{c.topic} ({c.msgtype})" for c in reader.connections]
+        finally:
+            reader.close()
+    traj = sorted(traj)
     if not traj:
-        raise BagError(f"{p}: no {TRAJECTORY_TYPE} topic in the bag (topics: {present})")
+        raise BagError(f"{p}: no {TRAJECTORY_TYPE} topic in the bag (topics: {', '.join(sorted(set(present))) or 'none'})")
     if topic is not None:
         if topic not in traj:
             raise BagError(f"{p}: topic {topic} holds no {TRAJECTORY_TYPE} (trajectory topics: {', '.join(traj)})")
@@ -650,16 +686,25 @@ def read_traces(bag_path, role: str | None = None, *, domain: str | None = None,
     if max_traces is not None and int(max_traces) < 1:
         raise ValueError(f"max_traces must be >= 1, got {max_traces!r}")
 
-    batches, seen, total = [], {}, 0
-    for i, (tp, _, _, msg) in enumerate(iter_messages(p, traj)):
-        b = _batch_arrays(p, tp, i, msg)
-        key = (b["system"], b["domain"], b["role"])
-        seen[key] = seen.get(key, 0) + b["states"].shape[0]
-        if ((role is not None and b["role"] != role) or (domain is not None and b["domain"] != domain)
-                or (system is not None and b["system"] != system)):
-            continue
-        batches.append(b)
-        total += b["states"].shape[0]
+    batches, seen, total, digests, duplicates = [], {}, 0, set(), 0
+    for bp in paths:
+        for i, (tp, _, _, msg) in enumerate(iter_messages(bp, traj)):
+            b = _batch_arrays(bp, tp, i, msg)
+            key = (b["system"], b["domain"], b["role"])
+            if ((role is not None and b["role"] != role) or (domain is not None and b["domain"] != domain)
+                    or (system is not None and b["system"] != system)):
+                seen[key] = seen.get(key, 0) + b["states"].shape[0]
+                continue
+            d = _digest(b)
+            if d in digests:
+                duplicates += 1
+                continue
+            digests.add(d)
+            seen[key] = seen.get(key, 0) + b["states"].shape[0]
+            batches.append(b)
+            total += b["states"].shape[0]
+            if max_traces is not None and total >= max_traces:
+                break
         if max_traces is not None and total >= max_traces:
             break
 
@@ -694,7 +739,8 @@ def read_traces(bag_path, role: str | None = None, *, domain: str | None = None,
 
     return Traces(states=states, system=systems[0], domain=joined("domain"), role=joined("role"),
                   state_names=names, lengths=lengths, actions=actions, rewards=rewards, iterations=iterations,
-                  topics=sorted({b["topic"] for b in batches}), messages=len(batches), path=str(p))
+                  topics=sorted({b["topic"] for b in batches}), messages=len(batches), path=str(p),
+                  bags=[str(bp) for bp in paths], duplicates=duplicates)
 
 
 POLICY_TYPE = "maxdt_interfaces/msg/PolicyParameters"

@@ -200,6 +200,11 @@ def load_graph_experiment(name_or_path: str, seed: int | None = None):
     if seed is not None:
         exp.seed = int(seed)
     sc = load_scenario(exp.scenario, quick=exp.quick, overrides=exp.overrides or None)
+    # the nodes run in the run folder: a scenario's bags are named from where the run was started
+    bags = {k: str(Path(getattr(sc, k)).expanduser().resolve()) for k in ("source_bag", "target_bag")
+            if getattr(sc, k)}
+    if bags:
+        sc = dataclasses.replace(sc, **bags)
     return exp, sc, path
 
 
@@ -287,6 +292,9 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
             "d": cfg.d or 0, "graph": cfg.graph, "top_q": cfg.top_q or 0, "scale": float(cfg.scale),
             "constraint": cfg.constraint, "center": bool(cfg.center), "stride": cfg.stride,
             "source_system": sc.source.system, "target_system": sc.target.system,
+            # offline Phase I: the scenario's recorded traces instead of the learners' live ones
+            **({"source_bag": str(sc.source_bag)} if sc.source_bag else {}),
+            **({"target_bag": str(sc.target_bag)} if sc.target_bag else {}),
         },
         "source_learner": learner("source", "source_sim", linger=True),
         "target_learner": learner("target", "target_sim", linger=False, source_simulators=sims["source_sim"]),

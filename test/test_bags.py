@@ -221,6 +221,38 @@ def test_align_one_bag_split_by_role_and_first_n_traces(tmp_path, capsys):
     assert bags.read_traces(tmp_path / "run").role == "source_optimal,target_random"
 
 
+def test_run_folder_reads_bag_and_resume_bags_as_one_without_copies(tmp_path):
+    """A run folder's ``bag``, ``bag.resume1`` ... ``bag.resume10`` read in resume order (10 after 2);
+    a batch re-published after a resume (same topic, role, iteration, arrays) is read once, while
+    two different batches with the same key are both kept."""
+    b = _batches("cart_pole", 6, 3, 8, 9, domain="target", role="target/target")
+    other = dict(b[4], iteration=b[3]["iteration"])  # new arrays under iteration 3's key
+    store = bags.make_typestore()
+    run = tmp_path / "run"
+    layout = {"bag": [b[0], b[1], b[2]], "bag.resume1": [b[2], b[3]], "bag.resume2": [b[3], other],
+              "bag.resume10": [other, b[5]]}
+    for name, batches in layout.items():
+        with bags.BagWriter(run / name, typestore=store) as w:
+            w.add_topic("/target/rollouts", bags.TRAJECTORY_TYPE)
+            for i, x in enumerate(batches):
+                w.write("/target/rollouts", bags.serialize_trajectories(store, **x), 100 + i)
+    (run / "bag.resumeX").mkdir()  # not a resume bag: ignored
+    assert [Path(x).name for x in bags.bag_paths(run)] == ["bag", "bag.resume1", "bag.resume2", "bag.resume10"]
+    tr = bags.read_traces(run)
+    want = [b[0], b[1], b[2], b[3], other, b[5]]
+    np.testing.assert_array_equal(tr.states, np.concatenate([x["states"] for x in want]))
+    np.testing.assert_array_equal(tr.actions, np.concatenate([x["actions"] for x in want]))
+    assert tr.iterations.tolist() == [x["iteration"] for x in want for _ in range(3)]
+    assert (tr.messages, tr.duplicates, len(tr.bags)) == (6, 3, 4)
+    # one bag alone is read as before; the first N traces stop the reading early
+    assert bags.read_traces(run / "bag.resume1").n == 6
+    assert bags.read_traces(run, max_traces=10).n == 10
+    # a run folder without any bag is named as such
+    (tmp_path / "empty" / "bag").mkdir(parents=True)
+    with pytest.raises(bags.BagError, match=r"empty/bag: not a rosbag2 bag: no metadata.yaml"):
+        bags.read_traces(tmp_path / "empty")
+
+
 def test_align_takes_settings_from_an_experiment_file(tmp_path, capsys):
     src = _batches("cart_pole", 1, 4, 10, 7, domain="source", role="s")
     bags.write_traces(tmp_path / "b", src)
@@ -367,3 +399,25 @@ def test_read_policy_gives_the_last_policy_of_a_role(tmp_path):
     assert (system, role, iteration, policy.features) == ("cart_pole", "source", 1, "state_bias")
     with pytest.raises(bags.BagError, match="no policy with role='baseline'"):
         bags.read_policy(tmp_path / "p", "baseline")
+
+
+def test_graph_experiment_with_a_source_bag_gives_the_alignment_node_its_absolute_path(tmp_path, monkeypatch):
+    """An experiment naming `source_bag:` (relative to where the run starts) hands the alignment node
+    that bag, absolute (the nodes run in the run folder), with the suite's selection: role
+    source_optimal, the scenario's source system, the first n_S traces."""
+    import yaml
+
+    from maxdt_ros.orchestrator import load_graph_experiment, plan_nodes
+
+    cfg = yaml.safe_load((REPO / "config" / "graph" / "tiny.yaml").read_text())
+    cfg["overrides"]["source_bag"] = "recorded/bag"
+    (tmp_path / "exp.yaml").write_text(yaml.safe_dump(cfg))
+    monkeypatch.chdir(tmp_path)
+    exp, sc, _ = load_graph_experiment(str(tmp_path / "exp.yaml"))
+    assert sc.source_bag == str(tmp_path / "recorded" / "bag") and sc.target_bag is None
+    al = {n.key: n for n in plan_nodes(exp, sc, tmp_path / "run")}["alignment"].parameters
+    assert al["source_bag"] == str(tmp_path / "recorded" / "bag") and "target_bag" not in al
+    assert (al["source_system"], al["n_source"]) == (sc.source.system, sc.transfer.n_source)
+    from maxdt_ros.ros.nodes.alignment import PARAMETERS
+
+    assert {p.name: p.default for p in PARAMETERS}["source_bag_role"] == "source_optimal"

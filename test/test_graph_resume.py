@@ -154,3 +154,14 @@ def test_across_the_crashes_no_rollout_is_lost_and_copies_are_identical(resumed)
         if len(copies) > 1:
             assert key in republished, (key, [b for b, _ in copies])
             assert len({d for _, d in copies}) == 1, key  # bit for bit the same batch
+    # the library reader does that de-duplication: the run folder reads as one, each rollout once
+    from maxdt_ros.bags import read_traces
+
+    for topic, role, iterations in (("/target/rollouts", "target/target", ITERATIONS),
+                                    ("/baseline/rollouts", "baseline/baseline", ITERATIONS)):
+        tr = read_traces(resumed["dir"], role, topic=topic)
+        assert tr.bags == [str(b) for b in bags]
+        assert tr.messages == iterations
+        assert sorted(set(tr.iterations.tolist())) == list(range(1, iterations + 1))
+        assert np.all(np.diff(tr.iterations) >= 0)
+        assert tr.duplicates == sum(len(c) - 1 for k, c in seen.items() if k[:2] == (topic, role))

@@ -182,6 +182,41 @@ def test_offline_alignment_from_the_bag_equals_the_online_alignment(graph, tmp_p
     assert recorded
     for m in recorded:
         np.testing.assert_array_equal(np.asarray(m.chi_s).reshape(m.target_dim, m.source_dim), offline.chi_s)
+    # the alignment node reading the bag instead of live topics publishes the same χ_S
+    al_bag = g.start("alignment", namespace="/albag", parameters={
+        "source_bag": str(bag), "target_bag": str(bag), "source_bag_topic": src_t, "target_bag_topic": tgt_t,
+        "output_topic": "/albag/chi_s", "n_source": 8, "n_target": 6, "k": 3})
+    from_bag = g.subscribe(MappingMsg, "/albag/chi_s", qos.LATCHED)
+    g.wait_until(lambda: from_bag, 60.0, "chi_S from the alignment node reading the bag", procs=[al_bag])
+    got = convert.msg_to_mapping(from_bag[-1])
+    for name in ("chi_s", "chi_s_pinv", "alpha_s", "alpha_t"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(live, name))
+    assert "read 8 source traces (cart_pole, role source_optimal, H=12)" in al_bag.log_text()
+    g.wait_until(lambda: ("alignment", "/albag") in g.node.get_node_names_and_namespaces(), START_TIMEOUT,
+                 "the bag-reading alignment node in the graph", procs=[al_bag])
+    assert not [t for t, _ in g.node.get_subscriber_names_and_types_by_node("alignment", "/albag")
+                if t.endswith("/trajectories")]  # no live topic for a domain that comes from a bag
+
+
+@pytest.mark.parametrize("params, needle", [
+    ({"source_bag": "/no/such/bag"}, "parameter 'source_bag' = '/no/such/bag': /no/such/bag: no such bag"),
+    ({"target_bag": "BAG", "target_bag_role": "nobody"}, "no trajectories with role='nobody'"),
+    ({"source_bag": "BAG", "n_source": 500}, "holds 20 source traces, n_source = 500"),
+])
+def test_alignment_node_with_a_bad_bag_exits_2_naming_it(graph, tmp_path, params, needle):
+    store = bags.make_typestore()
+    s_sys, src = _rollouts("cart_pole", 4, 6, 1, 5)
+    with bags.BagWriter(tmp_path / "bag", typestore=store) as w:
+        w.add_topic("/t", TRAJ)
+        for i, ro in enumerate(src):
+            w.write("/t", bags.serialize_trajectories(store, ro.states, ro.actions, ro.rewards, system=s_sys.name,
+                                                      role="source_optimal"), 10 + i)
+    params = {k: (str(tmp_path / "bag") if v == "BAG" else v) for k, v in params.items()}
+    proc = graph.start("alignment", namespace="/badbag", parameters=params)
+    rc = proc.proc.wait(timeout=30)
+    assert rc == 2, proc.log_text()
+    assert needle in proc.log_text()
+    assert "Traceback" not in proc.log_text()
 
 
 def test_sigkill_leaves_the_flushed_part_readable(graph, tmp_path):

@@ -8,6 +8,13 @@ Topics (names are parameters)::
                                                           default /alignment/chi_s
     diagnostics    std_msgs/String (JSON)            out  latched: traces held per domain, alignments done
 
+**From bags** (offline Phase I): ``source_bag`` / ``target_bag`` name a rosbag2 bag (or a run
+folder: its ``bag`` and ``bag.resume<N>`` read as one, exact copies once) whose TrajectoryBatch
+traces of ``*_bag_role`` (and ``*_bag_topic``, if set) replace that domain's live topic: the node
+reads the first n traces at start-up, does not subscribe to the topic, and aligns as soon as the
+other domain (a bag too, or live) holds enough. A missing, corrupt or unsuitable bag stops the node
+at start-up with an error naming the file (exit code 2).
+
 The node keeps, per domain, the traces of the highest ``iteration`` it has seen (a batch with a
 lower iteration is ignored; identical batches are de-duplicated). When both domains hold at least
 ``n_source`` / ``n_target`` traces, it runs the core's lines 1-2 of Algorithm 1
@@ -39,6 +46,12 @@ PARAMETERS = [
           else "must be >= 1"),
     Param("n_target", 10, "int", "n_T: target traces to aggregate before aligning", lambda v: None if v >= 1
           else "must be >= 1"),
+    Param("source_bag", "", "str", "read the source traces from this bag (or run folder) instead of source_topic"),
+    Param("target_bag", "", "str", "read the target traces from this bag (or run folder) instead of target_topic"),
+    Param("source_bag_role", "source_optimal", "str", "role of the source traces in source_bag; empty: any"),
+    Param("target_bag_role", "target_random", "str", "role of the target traces in target_bag; empty: any"),
+    Param("source_bag_topic", "", "str", "TrajectoryBatch topic in source_bag; empty: every trajectory topic"),
+    Param("target_bag_topic", "", "str", "TrajectoryBatch topic in target_bag; empty: every trajectory topic"),
     Param("source_system", "", "str", "source system name; empty: taken from the trajectories"),
     Param("target_system", "", "str", "target system name; empty: taken from the trajectories"),
     Param("k", 4, "int", "neighbours of the local geometry (see core.uma.align)", lambda v: None if 1 <= v <= 8
@@ -106,6 +119,18 @@ class _Domain:
     def first(self, n: int) -> np.ndarray:
         return np.concatenate(self.states, axis=0)[:n]
 
+    def load_bag(self, path: str, role: str, topic: str, n: int, system: str) -> str:
+        """Hold the first ``n`` traces of a bag (all of them, whatever their iterations)."""
+        from ...bags import read_traces
+
+        tr = read_traces(path, role or None, topic=topic or None, system=system or None, max_traces=n)
+        self.iteration = int(tr.iterations.max())
+        self.states, self.seen = [tr.states], {f"bag:{path}"}
+        self.system, self.state_names = tr.system, list(tr.state_names)
+        dup = f", {tr.duplicates} duplicate batches skipped" if tr.duplicates else ""
+        return (f"{tr.n} {self.name} traces ({tr.system}, role {tr.role or 'any'}, H={tr.horizon}) from "
+                f"{', '.join(tr.bags)}{dup}")
+
 
 def _make_node_class():
     from rclpy.node import Node
@@ -129,6 +154,19 @@ def _make_node_class():
             self.p = p
             self.cfg = transfer_config(p)
             self.domains = {"source": _Domain("source"), "target": _Domain("target")}
+            from ...bags import BagError
+
+            for key in ("source", "target"):
+                if p[f"{key}_bag"]:
+                    try:
+                        what = self.domains[key].load_bag(p[f"{key}_bag"], p[f"{key}_bag_role"],
+                                                          p[f"{key}_bag_topic"], p[f"n_{key}"], p[f"{key}_system"])
+                    except (BagError, ValueError) as exc:
+                        raise ParameterError(f"parameter '{key}_bag' = {p[key + '_bag']!r}: {exc}") from None
+                    if self.domains[key].count < p[f"n_{key}"]:
+                        raise ParameterError(f"parameter '{key}_bag' = {p[key + '_bag']!r}: holds "
+                                             f"{self.domains[key].count} {key} traces, n_{key} = {p['n_' + key]}")
+                    self.get_logger().info(f"read {what}")
             self.published = 0
             self.last_key = None
             self.last_error = ""
@@ -136,14 +174,15 @@ def _make_node_class():
             self.started = time.monotonic()
             self._pub = self.create_publisher(MappingMsg, p["output_topic"], qos.LATCHED)
             self._diag = self.create_publisher(String, "diagnostics", qos.LATCHED)
-            self.create_subscription(TrajectoryBatch, p["source_topic"], lambda m: self._on_batch("source", m),
-                                     qos.TRAJECTORIES)
-            self.create_subscription(TrajectoryBatch, p["target_topic"], lambda m: self._on_batch("target", m),
-                                     qos.TRAJECTORIES)
+            for key in ("source", "target"):
+                if not p[f"{key}_bag"]:
+                    self.create_subscription(TrajectoryBatch, p[f"{key}_topic"],
+                                             lambda m, k=key: self._on_batch(k, m), qos.TRAJECTORIES)
             self._publish_diagnostics()
-            self.get_logger().info(f"waiting for {p['n_source']} source traces on {p['source_topic']} and "
-                                   f"{p['n_target']} target traces on {p['target_topic']}; chi_S goes to "
-                                   f"{p['output_topic']}")
+            wait = [f"{p['n_' + k]} {k} traces on {p[k + '_topic']}" for k in ("source", "target") if not p[k + "_bag"]]
+            self.get_logger().info((f"waiting for {' and '.join(wait)}" if wait else "both domains from bags")
+                                   + f"; chi_S goes to {p['output_topic']}")
+            self._maybe_align()
 
         def _publish_diagnostics(self) -> None:
             d = {
