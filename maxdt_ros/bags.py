@@ -478,6 +478,8 @@ def _bag_dir(path) -> Path:
         partial = sorted(x.name for x in p.glob("*/*") if x.suffix in (".mcap", ".db3"))
         hint = (f"; it holds unfinished storage files ({', '.join(partial)}): the recorder was killed "
                 f"before its first flush") if partial else ""
+        if not hint and (p / "bag").is_dir():
+            hint = f"; it looks like a run folder: its bag is {p / 'bag'}"
         raise BagError(f"{p}: not a rosbag2 bag: no metadata.yaml{hint}")
     return p
 

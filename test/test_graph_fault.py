@@ -2,7 +2,8 @@
 
 Two orchestrated runs at once, each on a ROS domain it claims itself (the users' default): run A
 drives the target simulator as K = 2 workers and has one worker SIGKILLed in the middle of the
-target phase, then the target learner itself; run B is the same experiment with K = 1 and no
+target phase, then the target learner itself (and, before either, the source learner in the middle
+of the second stage of its π*_S training curriculum); run B is the same experiment with K = 1 and no
 fault. Both must give the same numbers bit for bit, equal to the in-process run, and neither may
 see the other's nodes.
 """
@@ -23,9 +24,11 @@ from maxdt_ros.orchestrator import load_graph_experiment  # noqa: E402
 from maxdt_ros.ros.process import stop_all  # noqa: E402
 
 ITERATIONS = 12
+SOURCE_STAGE = 16  # iterations per stage of the π*_S curriculum (two stages)
 FAULT = {
     "baseline": False,
-    "overrides": {"transfer": {"improve": {"iterations": ITERATIONS, "rollouts": 6}}},
+    "overrides": {"transfer": {"improve": {"iterations": ITERATIONS, "rollouts": 6}},
+                  "source_policy": {"pg": {"iterations": SOURCE_STAGE}, "horizons": [50, 100]}},
     "timeouts": {"startup": 60, "step": 4, "run": 150},
 }
 
@@ -42,6 +45,15 @@ def two_runs(tmp_path_factory):
         text = wait_for_log(a, "target_learner: started", 60)
         victim = int(text.split("target_sim_w1: started")[1].split("(pid ")[1].split(")")[0])
         learner = int(text.split("target_learner: started")[1].split("(pid ")[1].split(")")[0])
+        source = int(text.split("source_learner: started")[1].split("(pid ")[1].split(")")[0])
+
+        def source_log():
+            runs = list((tmp / "runs_a").glob("*/logs/source_learner.log"))
+            return runs[0] if runs else None
+
+        # the source learner in the second stage of its curriculum: restarted, it resumes from its checkpoint
+        wait_for_file(source_log, f"source iteration {SOURCE_STAGE + 3}/", 120, a)
+        os.kill(source, signal.SIGKILL)
 
         def learner_log():  # the learner's own log: no lag behind what it does
             runs = list((tmp / "runs_a").glob("*/logs/target_learner.log"))
@@ -71,13 +83,22 @@ def test_a_killed_simulator_is_restarted_and_the_lost_rollout_repeated(two_runs)
     res = _results(a)
     assert "target_sim_w1: /target_sim/w1/simulator (pid %d) was killed by signal 9: restarting it (1/3)" % a["victim"] \
         in a["log"]
-    assert [r["node"] for r in res["restarts"]] == ["target_sim_w1", "target_learner"]
+    assert [r["node"] for r in res["restarts"]] == ["source_learner", "target_sim_w1", "target_learner"]
     assert res["nodes"]["target_sim_w1"]["restarts"] == 1 and res["nodes"]["target_learner"]["restarts"] == 1
     assert res["learners"]["target"]["resumed_from"]["phase"] == "target"  # the restarted learner resumed
     # the learner lost a rollout in flight (mid-iteration), waited for the new instance and repeated it
     log = (a["dir"] / "logs" / "target_learner.log").read_text()
     assert "discarding the partial rollout" in log and "repeating the rollout from its start" in log
     assert "resume: target from iteration" in log
+    # the source learner resumed its π*_S training inside the second stage, not from the start
+    import re
+
+    slog = (a["dir"] / "logs" / "source_learner.log").read_text()
+    m = re.search(r"resume: pi\*_S training from stage (\d)/2, iteration (\d+)/%d" % SOURCE_STAGE, slog)
+    assert m and m.group(1) == "2" and int(m.group(2)) >= 3, slog[-3000:]
+    done = [int(i) for i in re.findall(r"source iteration (\d+)/%d" % (2 * SOURCE_STAGE), slog)]
+    assert sorted(set(done)) == list(range(1, 2 * SOURCE_STAGE + 1))  # every iteration, repeated at most once
+    assert res["nodes"]["source_learner"]["restarts"] == 1
     env = res["learners"]["target"]["envs"]  # (of the restarted learner)
     assert set(env) == {"/target_sim/w0", "/target_sim/w1", "/source_sim"}
     its = [d for d in res["progress"]["target"] if d["phase"] == "target"]

@@ -204,3 +204,47 @@ def test_scenario_with_a_source_bag_equals_the_live_run(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="no_such_bag"):
         run_seed(load_scenario("sm_to_sm", quick=True, overrides={"source_bag": str(tmp_path / "no_such_bag")}),
                  seed, pi_s)
+
+
+def test_source_policy_training_resumes_mid_curriculum_with_the_same_numbers():
+    """train_source_policy interrupted inside its second stage, resumed from what its callback saw
+    (JSON round trip of each stage's checkpoint and of the generator state), ends exactly where the
+    uninterrupted training ends: the same π*_S and the same history in every stage."""
+    import json
+
+    from maxdt_ros.core.env import InProcessEnv
+    from maxdt_ros.core.pg import PGConfig, PGResult
+    from maxdt_ros.experiments.suite import SourcePolicySpec, train_source_policy
+
+    env = InProcessEnv(make_system("cart_pole"))
+    spec = SourcePolicySpec(seed=3, pg=PGConfig(iterations=4, rollouts=8, step_size=0.5), horizons=[5, 9, 12])
+    pol, hist = train_source_policy(env, spec)
+    assert len(hist) == 3 and all(h.iterations_done == 4 for h in hist)
+
+    class Stop(Exception):
+        pass
+
+    rng, saved = np.random.default_rng(spec.seed), {}
+
+    def cb(stage, it, res):
+        saved[stage] = res.checkpoint()
+        saved["rng"] = json.loads(json.dumps(rng.bit_generator.state))
+        saved["last"] = stage
+        if (stage, it) == (1, 1):
+            raise Stop
+
+    with pytest.raises(Stop):
+        train_source_policy(env, spec, cb, rng=rng)
+    stages = [PGResult.from_checkpoint(json.loads(json.dumps(saved[s]))) for s in range(saved["last"] + 1)]
+    assert [s.iterations_done for s in stages] == [4, 2]
+    rng2 = np.random.default_rng(12345)
+    rng2.bit_generator.state = saved["rng"]
+    seen = []
+    pol2, hist2 = train_source_policy(env, spec, lambda s, it, r: seen.append((s, it)), rng=rng2, resume=stages)
+    assert seen == [(1, 2), (1, 3)] + [(2, i) for i in range(4)]  # only what was not done before
+    np.testing.assert_array_equal(pol2.theta, pol.theta)
+    for a, b in zip(hist, hist2):
+        assert a.mean_returns == b.mean_returns and a.std_returns == b.std_returns
+        np.testing.assert_array_equal(np.array(a.thetas), np.array(b.thetas))
+    with pytest.raises(ValueError, match="needs the generator"):
+        train_source_policy(env, spec, resume=stages)

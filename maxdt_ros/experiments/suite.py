@@ -12,7 +12,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -157,22 +157,36 @@ def _cache_dir() -> Path:
     return Path(root) / "source_policies"
 
 
-def train_source_policy(env, spec: SourcePolicySpec, callback=None) -> tuple[LinearGaussianPolicy, list]:
+def train_source_policy(env, spec: SourcePolicySpec, callback=None, *, rng: np.random.Generator | None = None,
+                        resume: Sequence | None = None) -> tuple[LinearGaussianPolicy, list]:
     """π*_S by policy gradient from θ = 0 over the horizon curriculum ``spec.horizons`` (or LQR).
 
     ``env`` is any batched environment (in-process or a simulator node). ``callback(stage, it,
     result)`` sees every iteration. Returns the policy and the PG history of each stage.
+
+    ``rng``: the training generator (default: a new one from ``spec.seed``); pass your own to save
+    its state from ``callback``. ``resume``: the :class:`~maxdt_ros.core.pg.PGResult` of each stage
+    as ``callback`` last saw it (the finished stages, then the current one, as
+    :meth:`~maxdt_ros.core.pg.PGResult.from_checkpoint` gives them back), with ``rng`` in its state
+    of that moment: training continues there and ends with the uninterrupted run's numbers.
     """
     system = env.system
     if spec.method == "lqr":
         return lqr_policy(system, spec.sigma), []
-    rng = np.random.default_rng(spec.seed)
+    horizons = list(spec.horizons or [system.horizon])
+    resume = list(resume or [])
+    if len(resume) > len(horizons):
+        raise ValueError(f"resume: {len(resume)} stages for a curriculum of {len(horizons)}")
+    if resume and rng is None:
+        raise ValueError("resume needs the generator in its checkpointed state (rng=)")
+    rng = np.random.default_rng(spec.seed) if rng is None else rng
     pol = LinearGaussianPolicy.zeros(system.state_dim, system.action_dim, spec.sigma)
     history = []
-    for stage, h in enumerate(spec.horizons or [system.horizon]):
+    for stage, h in enumerate(horizons):
         cfg = PGConfig(**{**spec.pg.__dict__, "horizon": min(h, system.horizon)})
         cb = (lambda it, res, stage=stage: callback(stage, it, res)) if callback else None
-        res = policy_gradient(env, pol, cfg, rng, callback=cb)
+        # a finished stage's resume only appends its final θ (no rollouts, the generator untouched)
+        res = policy_gradient(env, pol, cfg, rng, callback=cb, resume=resume[stage] if stage < len(resume) else None)
         history.append(res)
         pol = res.policy
     return pol, history

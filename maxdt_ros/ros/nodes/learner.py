@@ -37,8 +37,8 @@ needed to continue: the finished phases' results, the policy-gradient state of t
 and its generator state. ``resume: true`` continues from that file (the alignment traces, the
 random initial policy and the start states come from their own seeded streams and are drawn
 again, identically); the run ends with the uninterrupted run's numbers. The source role's
-policy-gradient training (``train_source_policy``) resumes at phase granularity: a source learner
-interrupted while training π*_S trains it again from the start (same numbers).
+policy-gradient training of π*_S (``train_source_policy``, every stage of its horizon curriculum)
+checkpoints and resumes per iteration too.
 """
 
 from __future__ import annotations
@@ -399,11 +399,32 @@ def _make_node_class():
                 self._set_phase("source")
                 stages = max(len(sp.horizons), 1)
                 total = sp.pg.iterations * stages
-                # train_source_policy keeps its generator to itself: its iterations are published but
-                # not resumable one by one (an interrupted training starts again, with the same numbers)
-                pg_cb = {i: self._pg_callback("source", total, i * sp.pg.iterations, checkpoint=False)
+                # checkpointed every iteration: every stage's PG state so far and the generator
+                rng = np.random.default_rng(sp.seed)
+                resume, done_stages = [], {}
+                state = self._resume_state("source") if sp.method != "lqr" else None
+                if state is not None:
+                    self._restore_rng(rng, state)
+                    resume = [PGResult.from_checkpoint(d) for d in state["state"]["stages"]]
+                    done_stages = {i: d for i, d in enumerate(state["state"]["stages"])}
+                    self.get_logger().info(f"resume: pi*_S training from stage {len(resume)}/{stages}, iteration "
+                                           f"{resume[-1].iterations_done}/{sp.pg.iterations}")
+                pg_cb = {i: self._pg_callback("source", total, i * sp.pg.iterations +
+                                              (resume[i].iterations_done if i < len(resume) else 0), checkpoint=False,
+                                              hold=True)
                          for i in range(stages)}
-                pol, results = train_source_policy(env, sp, callback=lambda stage, it, res: pg_cb[stage](it, res))
+
+                def on_iteration(stage, it, res):
+                    pg_cb[stage](it, res)  # publishes; leaves the critical section open for the checkpoint
+                    done_stages[stage] = res.checkpoint()
+                    section, self._held = self._held, None
+                    try:
+                        self._save_checkpoint("source", {"stages": [done_stages[i] for i in range(stage + 1)]}, rng)
+                    finally:
+                        if section is not None:
+                            section.__exit__(None, None, None)
+
+                pol, results = train_source_policy(env, sp, callback=on_iteration, rng=rng, resume=resume)
                 history = [_pg_dict(r) for r in results]
                 self.results["source_policy"] = {"method": sp.method, "theta": pol.theta.tolist(),
                                                  "sigma": pol.sigma.tolist(), "features": pol.features,
