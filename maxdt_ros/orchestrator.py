@@ -312,7 +312,7 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
     if record_dir is not None:
         out.append(PlannedNode("recorder", "recorder", "/recorder", "recorder",
                                {"output": str(record_dir), "exclude": list(exp.record_exclude) or [""],
-                                "flush_period": 2.0}, False, "recorder"))
+                                "flush_period": 2.0, "drain_wait_publishers": 3.0}, False, "recorder"))
     return out
 
 

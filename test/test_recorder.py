@@ -244,6 +244,40 @@ def test_sigkill_leaves_the_flushed_part_readable(graph, tmp_path):
     assert {t: len(v) for t, v in _mcap_messages(bag).items()} == {"/k/trajectories": 8}
 
 
+def test_a_stopping_recorder_records_until_its_publishers_leave(graph, tmp_path):
+    """With ``drain_wait_publishers`` (the orchestrator's setting), a recorder stopped while its
+    publishers are still stopping (a killed orchestrator: every node gets SIGTERM at once) records
+    what they publish after its signal, and closes as soon as they have left the graph."""
+    import time
+
+    g = graph
+    bag = tmp_path / "late"
+    rec = g.start("recorder", parameters={"output": str(bag), "topics": ["/late/trajectories"], "types": [TRAJ],
+                                          "drain_wait_publishers": 30.0})
+    pub = g.node.create_publisher(TrajectoryBatch, "/late/trajectories", qos.TRAJECTORIES)
+    _wait_matched(g, [pub], rec)
+    system, batches = _rollouts("cart_pole", 2, 5, 4, 4)
+    msgs = [convert.trajectories_to_msg(ro, system=system.name, role="target/target", iteration=i)
+            for i, ro in enumerate(batches)]
+    pub.publish(msgs[0])
+    _acked([pub])
+    rec.send_signal(signal.SIGTERM)
+    g.wait_until(lambda: "stopping: waiting up to 30 s for the 1 publishers" in rec.log_text(), 20.0,
+                 "the recorder to wait for its publisher", procs=[rec])
+    for m in msgs[1:]:  # published after the recorder's stop signal
+        pub.publish(m)
+    _acked([pub])
+    t0 = time.monotonic()
+    g.node.destroy_publisher(pub)
+    assert rec.proc.wait(timeout=30) == 0, rec.log_text(3000)
+    assert time.monotonic() - t0 < 10.0  # it noticed the publisher leave, it did not wait out the 30 s
+    tr = bags.read_traces(bag)
+    assert tr.iterations.tolist() == [0, 0, 1, 1, 2, 2, 3, 3]
+    np.testing.assert_array_equal(tr.states, np.concatenate([ro.states for ro in batches]))
+    summary = json.loads((bag / "recording.json").read_text())
+    assert summary["clean_exit"] is True and summary["drained_on_stop"] == 3
+
+
 def test_records_every_interface_topic_by_default_and_survives_two_sigints(graph, tmp_path):
     g = graph
     bag = tmp_path / "all"

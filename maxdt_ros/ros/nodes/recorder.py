@@ -21,7 +21,10 @@ one storage file per flush; a flush happens every ``flush_period`` seconds and e
 atomically rewrites ``metadata.yaml``. After SIGKILL the bag opens in any rosbag2 reader and holds
 every message up to the last flush. SIGINT or SIGTERM (once or twice): the node stops taking new
 work, drains the messages already delivered to it, closes the bag and writes the counts per
-topic to the log and to ``<output>/recording.json``.
+topic to the log and to ``<output>/recording.json``. With ``drain_wait_publishers`` > 0 it first
+waits (up to that long) for the publishers of the recorded topics to leave the graph, recording
+what they publish while they stop: the orchestrator sets 3 s, so that when it is killed and all
+its nodes get SIGTERM at once (PR_SET_PDEATHSIG), a learner's last batch still reaches the bag.
 
 Cost: each callback also takes whatever else its subscription already holds (up to
 ``TAKE_BATCH``), and the loop runs ``rclpy.experimental.EventsExecutor`` where rclpy has it
@@ -116,6 +119,10 @@ def _parameters():
               regex_list),
         Param("transient_local_topics", None, "str_list", "topics to subscribe to transient-local even before a "
               "publisher shows up (latched topics); their publishers must be transient-local"),
+        Param("drain_wait_publishers", 0.0, "float", "on SIGINT/SIGTERM, first wait up to this many seconds "
+              "for the publishers of the recorded topics to leave the graph, recording what they still publish "
+              "while they stop (the orchestrator sets it: a killed orchestrator stops all its nodes at once)",
+              nonnegative),
         Param("summary_file", "", "str", "where the counts per topic are written on exit; empty: "
               "<output>/recording.json"),
     ]
@@ -161,6 +168,7 @@ def _make_node_class():
             super().__init__(NODE_NAME)
             self.stop = stop or threading.Event()
             p = declare_and_read(self, _parameters())
+            self.drain_wait = p["drain_wait_publishers"]
             topics = [t for t in (p["topics"] or []) if t.strip()]
             types = [normalize_type(t) for t in (p["types"] or []) if t.strip()]
             if types and len(types) != len(topics):
@@ -372,6 +380,16 @@ def _make_node_class():
             if ex is None:
                 return 0
             before, t0 = self.received, time.monotonic()
+            if self.drain_wait > 0:
+                def publishers() -> int:
+                    return sum(self.count_publishers(t) for t in self.subscriptions_)
+
+                if publishers():
+                    self.get_logger().info(f"stopping: waiting up to {self.drain_wait:g} s for the {publishers()} "
+                                           f"publishers of the recorded topics to leave")
+                while publishers() and time.monotonic() - t0 < self.drain_wait:
+                    ex.spin_once(timeout_sec=TICK_S)  # records what they publish; the graph is re-read each tick
+                t0 = time.monotonic()
             while time.monotonic() - t0 < DRAIN_MAX_S:
                 n = self.received
                 ex.spin_once(timeout_sec=DRAIN_QUIET_S)
