@@ -14,11 +14,33 @@ import sys
 import traceback
 from typing import Callable
 
-__all__ = ["run_node", "critical", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
+__all__ = ["run_node", "critical", "spin_in_thread", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_PARAMETER = 2
+
+
+def spin_in_thread(node, executor):
+    """Spin ``executor`` (holding ``node``) in a daemon thread: the node's parameter services,
+    timers and ordinary callbacks, while the main thread runs its hot path on manual entities.
+    Shutdown races end the thread quietly; anything else is logged."""
+    import threading
+
+    def spin() -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            executor.spin()
+        except (ExternalShutdownException, KeyboardInterrupt):
+            pass
+        except Exception as exc:  # noqa: BLE001 - shutdown races
+            if node.context.ok():
+                node.get_logger().error(f"executor thread: {exc}")
+
+    thread = threading.Thread(target=spin, name="executor", daemon=True)
+    thread.start()
+    return thread
 
 
 class _DeferredSignals:

@@ -46,14 +46,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
-from . import critical
+from . import critical, spin_in_thread
 
 NODE_NAME = "learner"
 SUMMARY = ("Run policy gradient and MAXDT-PG (Algorithm 1) over simulator nodes: role source, target or "
@@ -686,8 +685,7 @@ def _make_node_class():
 
             self._executor = SingleThreadedExecutor(context=self.context)
             self._executor.add_node(self)
-            self._thread = threading.Thread(target=self._spin_rest, name="executor", daemon=True)
-            self._thread.start()
+            self._thread = spin_in_thread(self, self._executor)
             try:
                 self._wait_for_followers()
                 self._republish_progress()
@@ -756,17 +754,6 @@ def _make_node_class():
         def _save(self) -> None:
             if self.p["results_file"]:
                 _write_json(self.p["results_file"], self.results)
-
-        def _spin_rest(self) -> None:
-            from rclpy.executors import ExternalShutdownException
-
-            try:
-                self._executor.spin()
-            except (ExternalShutdownException, KeyboardInterrupt):
-                pass
-            except Exception as exc:  # noqa: BLE001 - shutdown races
-                if self.context.ok():
-                    self.get_logger().error(f"executor thread: {exc}")
 
         def close(self) -> None:
             for env in self.envs:

@@ -37,6 +37,7 @@ import uuid
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
+from . import spin_in_thread
 
 NODE_NAME = "simulator"
 SUMMARY = ("Simulate one of the systems (mass_spring_damper, cart_pole, three_link_cart_pole, quadrotor) for a "
@@ -409,21 +410,9 @@ def _make_node_class():
                 return 0
             self._executor = SingleThreadedExecutor(context=self.context)
             self._executor.add_node(self)
-            self._thread = threading.Thread(target=self._spin_rest, name="executor", daemon=True)
-            self._thread.start()
+            self._thread = spin_in_thread(self, self._executor)
             self._hot_loop()
             return 0
-
-        def _spin_rest(self) -> None:
-            from rclpy.executors import ExternalShutdownException
-
-            try:
-                self._executor.spin()
-            except (ExternalShutdownException, KeyboardInterrupt):
-                pass
-            except Exception as exc:  # noqa: BLE001 - shutdown races
-                if self.context.ok():
-                    self.get_logger().error(f"executor thread: {exc}")
 
         def close(self) -> None:
             if self._executor is not None:
