@@ -7,28 +7,28 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 
 __all__ = ["STATE", "COMMAND", "LATCHED", "TRAJECTORIES", "ROLLOUTS", "PROGRESS", "SENSOR", "FREERUN_COMMAND"]
 
-#: lock-step state batches (sim -> learner): reliable, depth 10
-STATE = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                   durability=DurabilityPolicy.VOLATILE)
-#: lock-step command batches (learner -> sim): reliable, depth 10
-COMMAND = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
+
+def _reliable(depth: int, *, latched: bool = False) -> QoSProfile:
+    """Reliable, keep-last ``depth``; ``latched``: transient local (late joiners get the kept ones)."""
+    return QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+#: lock-step state batches (sim -> learner)
+STATE = _reliable(10)
+#: lock-step command batches (learner -> sim)
+COMMAND = _reliable(10)
 #: free-run commands (std_msgs/Float64MultiArray, the ros2_control forward-command convention)
-FREERUN_COMMAND = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
+FREERUN_COMMAND = _reliable(10)
 #: latched: the last message reaches late joiners (mapping, policy, diagnostics, description)
-LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: trajectory batches: reliable, and kept for late joiners (an alignment node or recorder that
-#: starts after the learner published still gets them); receivers de-duplicate
-TRAJECTORIES = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-#: every iteration's rollouts (learner -> recorder, tools): reliable, the last 100 kept for late joiners;
-#: published once the iteration is complete, keyed by (role, iteration): receivers de-duplicate on it
-ROLLOUTS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = _reliable(1, latched=True)
+#: trajectory batches, kept for late joiners (an alignment node or recorder that starts after the
+#: learner published still gets them); receivers de-duplicate
+TRAJECTORIES = _reliable(100, latched=True)
+#: every iteration's rollouts (learner -> recorder, tools), the last 100 kept for late joiners;
+#: published once the iteration is complete, keyed by (role, iteration): readers skip exact copies
+ROLLOUTS = _reliable(100, latched=True)
 #: learning progress, one message per iteration
-PROGRESS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+PROGRESS = _reliable(100, latched=True)
 #: joint_states / imu for tools
 SENSOR = qos_profile_sensor_data
