@@ -248,3 +248,26 @@ def test_source_policy_training_resumes_mid_curriculum_with_the_same_numbers():
         np.testing.assert_array_equal(np.array(a.thetas), np.array(b.thetas))
     with pytest.raises(ValueError, match="needs the generator"):
         train_source_policy(env, spec, resume=stages)
+
+
+def test_studies_on_a_reduced_grid_write_their_figures_and_consistent_statistics(tmp_path, monkeypatch):
+    """The sample sweep and the Procrustes study, on two sizes / three pairs: each writes its
+    figure, and its Spearman ρ is the one of the rows it returns."""
+    from scipy import stats
+
+    from maxdt_ros.experiments import studies
+
+    monkeypatch.setenv("MAXDT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(studies, "SWEEP_SCENARIOS", ("sm_to_sm",))
+    monkeypatch.setattr(studies, "SWEEP_SIZES", ((4, 2), (8, 4)))
+    monkeypatch.setattr(studies, "PROCRUSTES_PAIRS", studies.PROCRUSTES_PAIRS[:3])
+    sweep = studies.sample_sweep(tmp_path, quick=True, jobs=1, log=lambda *a: None, seeds=2)
+    assert [e["n_source"] for e in sweep["sm_to_sm"]["sizes"]] == [4, 8]
+    assert (tmp_path / "sample_sweep.png").stat().st_size > 10_000
+    pro = studies.procrustes_study(tmp_path, quick=True, jobs=1, log=lambda *a: None)
+    assert (tmp_path / "procrustes.png").stat().st_size > 10_000
+    rows = [r for r in pro["pairs"] if r["failure"] is None]
+    assert len(rows) + pro["failed_pairs"] == 3
+    if len(rows) > 2:
+        rho = stats.spearmanr([r["procrustes"] for r in rows], [r["relative_theta_distance"] for r in rows]).statistic
+        assert pro["spearman_rho"] == pytest.approx(rho)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_curves", "mean_ci"]
+__all__ = ["plot_curves", "mean_ci", "label_axes", "save_figure"]
 
 
 def mean_ci(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -31,6 +31,24 @@ def _pyplot():
     return plt
 
 
+def label_axes(ax, xlabel: str, ylabel: str, title: str = "") -> None:
+    """The house style of every panel: labels, optional title, a light grid, a small legend."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+
+
+def save_figure(fig, path, **tight) -> Path:
+    """Lay out, write and close ``fig`` (closing matters: suites draw many figures)."""
+    fig.tight_layout(**tight)
+    fig.savefig(path)
+    _pyplot().close(fig)
+    return Path(path)
+
+
 def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, float] | None = None,
                 xlabel: str = "iteration", ylabel: str = "average reward", symlog: bool = False, ax=None) -> Path:
     """Plot each ``label -> (seeds, iterations)`` array as its mean with a 95% CI band."""
@@ -52,16 +70,9 @@ def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, fl
         lo, hi = ax.get_ylim()
         if hi > 0 >= max(np.nanmax(np.asarray(a, dtype=float)) for a in curves.values()):
             ax.set_ylim(lo, 0.0)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    if title:
-        ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    label_axes(ax, xlabel, ylabel, title)
     if own:
-        fig.tight_layout()
-        fig.savefig(path)
-        plt.close(fig)
+        save_figure(fig, path)
     return None if path is None else Path(path)
 
 
@@ -93,11 +104,7 @@ def plot_suite(out, scenarios, runs: dict) -> list[Path]:
         labels = [lab.split(" (n=")[0] for lab in labels]
         fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
         fig.suptitle("mean over seeds with 95% confidence bands", fontsize=9)
-        fig.tight_layout(rect=(0, 0.07, 1, 0.97))
-        path = Path(out) / fname
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(save_figure(fig, Path(out) / fname, rect=(0, 0.07, 1, 0.97)))
     return written
 
 

@@ -14,7 +14,7 @@ from ..core.env import InProcessEnv
 from ..core.lqr import lqr_policy
 from ..core.transfer import run_maxdt
 from . import metrics
-from .plots import _pyplot
+from .plots import _pyplot, label_axes, save_figure
 
 __all__ = ["SWEEP_SCENARIOS", "SWEEP_SIZES", "PROCRUSTES_PAIRS", "sample_sweep", "procrustes_study"]
 
@@ -72,14 +72,9 @@ def sample_sweep(out, *, quick: bool, jobs: int, log, seeds: int = 5, first_seed
             ax.errorbar(xs, m, yerr=c, marker="o", capsize=3, label=label)
         ax.set_xscale("log")
         ax.set_yscale("symlog", linthresh=1e-2)
-        ax.set_xlabel("n_S source traces (n_T = n_S / 2)")
-        ax.set_ylabel("average reward")
-        ax.set_title(f"{name}: ρ(start, n) = {result[name]['spearman_start_vs_samples']:.2f}")
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(Path(out) / "sample_sweep.png")
-    plt.close(fig)
+        label_axes(ax, "n_S source traces (n_T = n_S / 2)", "average reward",
+                   f"{name}: ρ(start, n) = {result[name]['spearman_start_vs_samples']:.2f}")
+    save_figure(fig, Path(out) / "sample_sweep.png")
     log(f"sample sweep done in {time.perf_counter() - t0:.0f} s")
     return result
 
@@ -118,15 +113,10 @@ def procrustes_study(out, *, quick: bool, jobs: int, log, seed: int = 0) -> dict
     for base in dict.fromkeys(r["base"] for r in rows):
         sel = [i for i, r in enumerate(rows) if r["base"] == base and ok[i]]
         ax.scatter(x[sel], y[sel], label=base)
-    ax.set_xlabel("Procrustes metric of the alignment")
-    ax.set_ylabel("‖θ_tr − θ*‖ / ‖θ*‖")
     ax.set_yscale("log")
-    ax.set_title(f"Spearman ρ = {rho:.2f} (p = {p:.2g}, {int(ok.sum())} of {len(rows)} pairs)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(Path(out) / "procrustes.png")
-    plt.close(fig)
+    label_axes(ax, "Procrustes metric of the alignment", "‖θ_tr − θ*‖ / ‖θ*‖",
+               f"Spearman ρ = {rho:.2f} (p = {p:.2g}, {int(ok.sum())} of {len(rows)} pairs)")
+    save_figure(fig, Path(out) / "procrustes.png")
     log(f"Procrustes study done in {time.perf_counter() - t0:.0f} s: ρ = {rho:.2f}")
     return {"pairs": rows, "spearman_rho": float(rho), "p_value": float(p), "failed_pairs": int((~ok).sum())}
 
