@@ -1,11 +1,18 @@
-"""Quality measures of an alignment and of a transfer. A plain module of functions."""
+"""Quality measures of an alignment and of a transfer. A plain module of functions.
+
+Alignment: the local Procrustes measure (Goldberg & Ritov). Transfer: learning-curve statistics —
+jumpstart (a difference of means with its interval), area under the curve, gap closed, 95%
+Student-t confidence intervals. Curves are average rewards (Eq. 1, negative costs here), one row
+per seed, column 0 being the policy before any target policy-gradient update.
+"""
 
 from __future__ import annotations
 
 import numpy as np
+from scipy import stats
 from scipy.spatial import cKDTree
 
-__all__ = ["local_procrustes", "procrustes_measure"]
+__all__ = ["local_procrustes", "procrustes_measure", "t_interval", "mean_ci", "auc", "auc_ratio", "gap_closed"]
 
 
 def _points(X, name: str) -> np.ndarray:
@@ -112,3 +119,50 @@ def procrustes_measure(X, Y, k: int, *, scaling: bool = False) -> float:
     if vals.size == 0:
         raise ValueError("every neighbourhood of X collapses to a single point; the measure is undefined")
     return float(vals.mean())
+
+
+# ------------------------------------------------------------------------ learning curves
+
+
+def t_interval(values, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean along ``axis`` and the half-width of its 95% Student-t interval (NaN for one value)."""
+    v = np.asarray(values, dtype=np.float64)
+    n = v.shape[axis]
+    mean = v.mean(axis=axis)
+    if n < 2:
+        return mean, np.full_like(mean, np.nan)
+    return mean, stats.t.ppf(0.975, n - 1) * v.std(axis=axis, ddof=1) / np.sqrt(n)
+
+
+def mean_ci(values) -> dict:
+    """``{"mean", "ci95", "median", "n"}`` of all values; ci95 is the half-width of the t interval."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    mean, half = t_interval(v)
+    return {"mean": float(mean), "ci95": float(half), "median": float(np.median(v)), "n": int(v.size)}
+
+
+def auc(curves) -> np.ndarray:
+    """Area under each learning curve by the trapezoid rule, per iteration (so: a mean return)."""
+    c = np.atleast_2d(np.asarray(curves, dtype=np.float64))
+    if c.shape[1] < 2:
+        return c[:, 0].copy()
+    return np.trapezoid(c, axis=1) / (c.shape[1] - 1)
+
+
+def auc_ratio(transfer, baseline) -> float:
+    """Baseline's mean cost over the curve divided by the transfer's (returns are −cost).
+
+    > 1 means the transfer-initialised learner accumulated less cost; computed from the seed
+    means of the areas.
+    """
+    a_t = float(np.mean(auc(transfer)))
+    a_b = float(np.mean(auc(baseline)))
+    if a_t == 0:
+        return float("inf")
+    return a_b / a_t
+
+
+def gap_closed(j_transfer0, j_random0, j_star) -> np.ndarray:
+    """``(J_tr(0) − J_rand(0)) / (J* − J_rand(0))`` per seed: 1 = transfer starts at the optimum."""
+    jt, jr, js = (np.asarray(x, dtype=np.float64) for x in (j_transfer0, j_random0, j_star))
+    return (jt - jr) / (js - jr)

@@ -6,20 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_curves", "mean_ci", "label_axes", "save_figure"]
+from ..core.metrics import t_interval
 
-
-def mean_ci(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and the half-width of its 95% Student-t confidence interval along ``axis``."""
-    from scipy import stats
-
-    v = np.asarray(values, dtype=np.float64)
-    n = v.shape[axis]
-    mean = v.mean(axis=axis)
-    if n < 2:
-        return mean, np.zeros_like(mean)
-    sem = v.std(axis=axis, ddof=1) / np.sqrt(n)
-    return mean, stats.t.ppf(0.975, n - 1) * sem
+__all__ = ["plot_curves", "label_axes", "save_figure"]
 
 
 def _pyplot():
@@ -58,7 +47,7 @@ def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, fl
         fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
     for label, arr in curves.items():
         arr = np.atleast_2d(np.asarray(arr, dtype=np.float64))
-        mean, ci = mean_ci(arr)
+        mean, ci = t_interval(arr)
         x = np.arange(mean.size)
         (line,) = ax.plot(x, mean, label=f"{label} (n={arr.shape[0]})" if arr.shape[0] > 1 else label)
         if arr.shape[0] > 1:

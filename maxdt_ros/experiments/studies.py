@@ -13,7 +13,7 @@ from scipy import stats
 from ..core.env import InProcessEnv
 from ..core.lqr import lqr_policy
 from ..core.transfer import run_maxdt
-from . import metrics
+from ..core import metrics
 from .plots import _pyplot, label_axes, save_figure
 
 __all__ = ["SWEEP_SCENARIOS", "SWEEP_SIZES", "PROCRUSTES_PAIRS", "sample_sweep", "procrustes_study"]

@@ -23,7 +23,7 @@ from ..core.pg import PGConfig, evaluate, policy_gradient
 from ..core.policy import LinearGaussianPolicy
 from ..core.systems import System, make_system
 from ..core.transfer import TransferConfig, null_mapping, rng_streams, run_maxdt
-from . import metrics
+from ..core import metrics
 
 __all__ = [
     "TaskSpec", "SourcePolicySpec", "EvalSpec", "Scenario", "SCENARIO_DIR", "SCENARIOS",
