@@ -159,14 +159,9 @@ class GraphExperiment:
 
 
 def _config_dirs() -> list[Path]:
-    dirs = [Path(__file__).resolve().parent.parent / "config" / "graph"]
-    try:
-        from ament_index_python.packages import get_package_share_directory
+    from .experiments.suite import config_dirs
 
-        dirs.append(Path(get_package_share_directory("maxdt_ros")) / "config" / "graph")
-    except Exception:  # noqa: BLE001 - not installed in an ament prefix
-        pass
-    return dirs
+    return config_dirs("graph")
 
 
 def graph_experiment_path(name_or_path: str) -> Path:

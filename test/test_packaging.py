@@ -126,6 +126,26 @@ def test_pip_install_ships_config_files():
             assert installed.is_file(), f'{installed} missing (make venv reinstalls on change)'
 
 
+def test_pip_installed_cli_finds_its_configs_without_any_ros_environment():
+    """`maxdt run --list` and `maxdt systems` from the installed copy, run outside the repository
+    with no AMENT_PREFIX_PATH or PYTHONPATH (a plain `pip install .`): the graph experiments and
+    scenarios come from <venv>/share/maxdt_ros/config."""
+    if not _in_venv():
+        pytest.skip('not running in a venv (make test runs .venv/bin/python)')
+    exe = PREFIX / 'bin' / 'maxdt'
+    proc = subprocess.run([str(exe), 'run', '--list'], env=_clean_env(), cwd=str(PREFIX),
+                          capture_output=True, text=True, timeout=HELP_TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr
+    listed = {line.split()[0] for line in proc.stdout.splitlines() if line.strip()}
+    assert {f.stem for f in (REPO / 'config' / 'graph').glob('*.yaml')} <= listed, proc.stdout
+    assert str(PREFIX / 'share' / PACKAGE / 'config' / 'graph') in proc.stdout
+    code = 'from maxdt_ros.experiments.suite import scenario_path\nprint(scenario_path("sm_to_sm"))\n'
+    proc = subprocess.run([sys.executable, '-c', code], env=_clean_env(), cwd=str(PREFIX),
+                          capture_output=True, text=True, timeout=HELP_TIMEOUT_S)
+    assert proc.returncode == 0, proc.stderr
+    assert Path(proc.stdout.strip()) == PREFIX / 'share' / PACKAGE / 'config' / 'experiments' / 'sm_to_sm.yaml'
+
+
 def test_interface_messages_import_and_serialize():
     from rclpy.serialization import deserialize_message, serialize_message
 

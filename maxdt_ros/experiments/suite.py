@@ -27,7 +27,7 @@ from ..core import metrics
 
 __all__ = [
     "TaskSpec", "SourcePolicySpec", "EvalSpec", "Scenario", "SCENARIO_DIR", "SCENARIOS",
-    "load_scenario", "scenario_path", "source_policy", "train_source_policy", "run_seed", "summarise", "run_suite",
+    "load_scenario", "scenario_path", "config_dirs", "source_policy", "train_source_policy", "run_seed", "summarise", "run_suite",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "experiments"
@@ -103,17 +103,28 @@ class Scenario:
             raise ConfigError(f"seeds: must be >= 1, got {self.seeds}")
 
 
-def scenario_dirs() -> list[Path]:
-    """Where scenario files live: beside the source tree, then ``<prefix>/share/maxdt_ros/config``
-    of an installed package (pip or colcon), found through the ament index."""
-    dirs = [SCENARIO_DIR]
+def config_dirs(sub: str) -> list[Path]:
+    """``config/<sub>`` beside the source tree, then of the installed package: the ament index's
+    ``share/maxdt_ros`` (colcon, or pip with ``AMENT_PREFIX_PATH``), then this Python's
+    ``<prefix>/share/maxdt_ros`` (a plain ``pip install .`` without any ROS environment)."""
+    dirs = [SCENARIO_DIR.parent / sub]
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        dirs.append(Path(get_package_share_directory("maxdt_ros")) / "config" / "experiments")
+        dirs.append(Path(get_package_share_directory("maxdt_ros")) / "config" / sub)
     except Exception:  # noqa: BLE001 - no ament index (plain pip without AMENT_PREFIX_PATH)
         pass
-    return dirs
+    dirs.append(Path(sys.prefix) / "share" / "maxdt_ros" / "config" / sub)
+    out = []
+    for d in dirs:  # the same folder found twice is listed once
+        if d.resolve() not in [x.resolve() for x in out]:
+            out.append(d)
+    return out
+
+
+def scenario_dirs() -> list[Path]:
+    """Where scenario files live (see :func:`config_dirs`)."""
+    return config_dirs("experiments")
 
 
 def scenario_path(name_or_path: str) -> Path:
