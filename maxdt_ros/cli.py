@@ -181,6 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"maxdt: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `maxdt ... | head`: the reader left; no traceback, as other tools
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except KeyboardInterrupt:
         print("maxdt: interrupted", file=sys.stderr)
         return 130
