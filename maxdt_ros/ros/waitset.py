@@ -61,6 +61,26 @@ class Waiter:
         self._ws = _rclpy.WaitSet(len(self._subs), n_guards, 0, len(self._clients), len(self._services), 0,
                                   context.handle)
 
+    def _wait_set(self, timeout_s: float):
+        """Arm the wait set with every entity and the SIGINT guard, wait once; raise on SIGINT or
+        shutdown; return the wait set (its ready entities)."""
+        ws = self._ws
+        ws.clear_entities()
+        for h in self._subs:
+            ws.add_subscription(h)
+        for h in self._clients:
+            ws.add_client(h)
+        for h in self._services:
+            ws.add_service(h)
+        if self._sigint is not None:
+            ws.add_guard_condition(self._sigint.handle)
+        ws.wait(int(timeout_s * 1e9))
+        if self._sigint is not None and ws.get_ready_entities("guard_condition"):
+            if not self._context.ok():
+                raise ExternalShutdownException()
+            raise KeyboardInterrupt
+        return ws
+
     def wait(self, timeout_s: float) -> bool:
         """Block until something is ready or ``timeout_s`` passed; True if something may be ready.
 
@@ -73,21 +93,7 @@ class Waiter:
                 raise ExternalShutdownException()
             remaining = deadline - time.monotonic()
             chunk = min(max(remaining, 0.0), _MAX_WAIT_S)
-            ws = self._ws
-            ws.clear_entities()
-            for h in self._subs:
-                ws.add_subscription(h)
-            for h in self._clients:
-                ws.add_client(h)
-            for h in self._services:
-                ws.add_service(h)
-            if self._sigint is not None:
-                ws.add_guard_condition(self._sigint.handle)
-            ws.wait(int(chunk * 1e9))
-            if self._sigint is not None and ws.get_ready_entities("guard_condition"):
-                if not self._context.ok():
-                    raise ExternalShutdownException()
-                raise KeyboardInterrupt
+            ws = self._wait_set(chunk)
             if (ws.get_ready_entities("subscription") if self._subs else False) or \
                     (ws.get_ready_entities("client") if self._clients else False) or \
                     (ws.get_ready_entities("service") if self._services else False):
@@ -99,21 +105,7 @@ class Waiter:
         """One wait of at most ``timeout_s`` (capped), without saying what is ready: for loops that
         simply try to take from every entity afterwards (the hot path). SIGINT and shutdown raise
         as in :meth:`wait`."""
-        ws = self._ws
-        ws.clear_entities()
-        for h in self._subs:
-            ws.add_subscription(h)
-        for h in self._clients:
-            ws.add_client(h)
-        for h in self._services:
-            ws.add_service(h)
-        if self._sigint is not None:
-            ws.add_guard_condition(self._sigint.handle)
-        ws.wait(int(min(max(timeout_s, 0.0), _MAX_WAIT_S) * 1e9))
-        if self._sigint is not None and ws.get_ready_entities("guard_condition"):
-            if not self._context.ok():
-                raise ExternalShutdownException()
-            raise KeyboardInterrupt
+        self._wait_set(min(max(timeout_s, 0.0), _MAX_WAIT_S))
 
     def destroy(self) -> None:
         if self._sigint is not None:

@@ -14,11 +14,25 @@ import sys
 import traceback
 from typing import Callable
 
-__all__ = ["run_node", "critical", "spin_in_thread", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
+__all__ = ["run_node", "critical", "spin_in_thread", "lazy_node", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_PARAMETER = 2
+
+
+def lazy_node(make_class: Callable[[], type], doc: str = "") -> Callable[..., object]:
+    """A factory for a node class built on first use (by ``make_class``), so that importing a
+    node module, and ``--help``, need no rclpy."""
+    built: list = []
+
+    def factory(**kwargs):
+        if not built:
+            built.append(make_class())
+        return built[0](**kwargs)
+
+    factory.__doc__ = doc or make_class.__doc__
+    return factory
 
 
 def spin_in_thread(node, executor):

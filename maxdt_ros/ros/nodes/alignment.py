@@ -33,6 +33,7 @@ import time
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
+from . import lazy_node
 
 NODE_NAME = "alignment"
 SUMMARY = ("Aggregate source and target trajectories and publish the inter-state mapping chi_S learned by the "
@@ -272,14 +273,7 @@ def _make_node_class():
     return AlignmentNode
 
 
-_NODE_CLASS = None
-
-
-def AlignmentNode(**kwargs):
-    global _NODE_CLASS
-    if _NODE_CLASS is None:
-        _NODE_CLASS = _make_node_class()
-    return _NODE_CLASS(**kwargs)
+AlignmentNode = lazy_node(_make_node_class, "Build the alignment node (the class is created on first use).")
 
 
 def main(args=None) -> int:

@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
-from . import critical, spin_in_thread
+from . import critical, lazy_node, spin_in_thread
 
 NODE_NAME = "learner"
 SUMMARY = ("Run policy gradient and MAXDT-PG (Algorithm 1) over simulator nodes: role source, target or "
@@ -779,14 +779,7 @@ def _duration(seconds: float):
     return Duration(nanoseconds=int(seconds * 1e9))
 
 
-_NODE_CLASS = None
-
-
-def LearnerNode(**kwargs):
-    global _NODE_CLASS
-    if _NODE_CLASS is None:
-        _NODE_CLASS = _make_node_class()
-    return _NODE_CLASS(**kwargs)
+LearnerNode = lazy_node(_make_node_class, "Build the learner node (the class is created on first use).")
 
 
 def main(args=None) -> int:

@@ -37,7 +37,7 @@ import uuid
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
-from . import spin_in_thread
+from . import lazy_node, spin_in_thread
 
 NODE_NAME = "simulator"
 SUMMARY = ("Simulate one of the systems (mass_spring_damper, cart_pole, three_link_cart_pole, quadrotor) for a "
@@ -425,15 +425,7 @@ def _make_node_class():
     return SimulatorNode
 
 
-_NODE_CLASS = None
-
-
-def SimulatorNode(**kwargs):
-    """Build the simulator node (the class is created on first use, so ``--help`` needs no rclpy)."""
-    global _NODE_CLASS
-    if _NODE_CLASS is None:
-        _NODE_CLASS = _make_node_class()
-    return _NODE_CLASS(**kwargs)
+SimulatorNode = lazy_node(_make_node_class, "Build the simulator node (the class is created on first use).")
 
 
 def main(args=None) -> int:
