@@ -1,7 +1,7 @@
 """``maxdt align`` (offline Phase I from recorded bags) and ``maxdt bag info``.
 
-Registered into :data:`maxdt_ros.cli._EXTRA_COMMANDS` when :mod:`maxdt_ros.cli` imports this
-module. Importing it loads nothing beyond the standard library: rosbags, numpy and the core are
+:func:`maxdt_ros.cli.build_parser` adds them (:func:`register_align`, :func:`register_bag`).
+Importing this module loads nothing beyond the standard library: rosbags, numpy and the core are
 imported when a command runs, so the rest of the CLI works without rosbags installed.
 """
 
@@ -220,27 +220,3 @@ def register_bag(sub) -> None:
     i.add_argument("--json", action="store_true", help="print JSON")
     i.add_argument("--no-trajectories", action="store_true", help="do not decode the TrajectoryBatch messages")
     i.set_defaults(func=_cmd_bag_info)
-
-
-# --------------------------------------------------------------------------- registration
-
-
-def _register_with_cli() -> None:
-    """Append the registrations to ``maxdt_ros.cli._EXTRA_COMMANDS`` (and to ``__main__``'s when the
-    CLI runs as ``python -m maxdt_ros.cli``, a second copy of the module)."""
-    lists = []
-    main = sys.modules.get("__main__")
-    if getattr(getattr(main, "__spec__", None), "name", None) == f"{__package__}.cli":
-        lists.append(getattr(main, "_EXTRA_COMMANDS", None))
-    cli = sys.modules.get(f"{__package__}.cli")
-    if cli is None:
-        from . import cli  # noqa: F811 - imports this module back; it is in sys.modules already
-    lists.append(getattr(cli, "_EXTRA_COMMANDS", None))
-    for extra in lists:
-        if isinstance(extra, list):
-            for register in (register_align, register_bag):
-                if register not in extra:
-                    extra.append(register)
-
-
-_register_with_cli()

@@ -162,16 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plots", action="store_true", help="also redraw the learning-curve PNGs from curves.csv")
     s.set_defaults(func=_cmd_report)
 
-    for register in _EXTRA_COMMANDS:
-        register(sub)
+    # their modules import no third-party package (rclpy, rosbags) until a command runs
+    from . import bag_cli, orchestrator
+
+    orchestrator.register_run(sub)  # `maxdt run`
+    bag_cli.register_align(sub)  # `maxdt align`
+    bag_cli.register_bag(sub)  # `maxdt bag info`
     return p
-
-
-#: other modules add sub-commands here (experiments, graph runs, bags) without cli.py importing them eagerly
-_EXTRA_COMMANDS: list = []
-
-from . import bag_cli  # noqa: E402,F401 - `maxdt align`, `maxdt bag`; loads no third-party module
-from . import orchestrator  # noqa: E402,F401 - `maxdt run` (graph experiments); imports no rclpy until run
 
 
 def main(argv: list[str] | None = None) -> int:

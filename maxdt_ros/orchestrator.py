@@ -848,7 +848,7 @@ def _cmd_run(args) -> int:
     return rc
 
 
-def _register(sub) -> None:
+def register_run(sub) -> None:
     s = sub.add_parser("run", help="run a graph experiment: nodes as processes, results in runs/<time>-<name>/",
                        description=__doc__.split("\n\n")[0])
     _add_arguments(s)
@@ -867,25 +867,6 @@ def main(argv: list[str] | None = None) -> int:
         return _cmd_run(args)
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
-
-
-def _register_with_cli() -> None:
-    """Add `maxdt run` to ``maxdt_ros.cli._EXTRA_COMMANDS`` (and to ``__main__``'s when the CLI runs as
-    ``python -m maxdt_ros.cli``, a second copy of that module)."""
-    lists = []
-    main_mod = sys.modules.get("__main__")
-    if getattr(getattr(main_mod, "__spec__", None), "name", None) == f"{__package__}.cli":
-        lists.append(getattr(main_mod, "_EXTRA_COMMANDS", None))
-    cli = sys.modules.get(f"{__package__}.cli")
-    if cli is None:
-        from . import cli  # noqa: F811 - imports this module back; it is in sys.modules already
-    lists.append(getattr(cli, "_EXTRA_COMMANDS", None))
-    for extra in lists:
-        if isinstance(extra, list) and _register not in extra:
-            extra.append(_register)
-
-
-_register_with_cli()
 
 
 if __name__ == "__main__":
