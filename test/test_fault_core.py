@@ -169,3 +169,37 @@ def test_algorithm1_tracking_phase_resumed_in_a_later_stage_equals_the_uninterru
         assert np.array_equal(t2.theta, theta0.theta) and np.array_equal(r2, refl)
         assert h2.mean_returns == hist.mean_returns
         assert all(np.array_equal(a, b) for a, b in zip(h2.thetas, hist.thetas)) and len(h2.thetas) == len(hist.thetas)
+
+
+def test_a_signal_that_surfaces_as_another_exception_is_still_an_interruption():
+    """A SIGTERM whose KeyboardInterrupt is raised while rclpy's C++ code calls back into Python
+    (converting a taken message) reaches the node as a RuntimeError: run_node (deferred signals,
+    as the learner runs) must still call that an interruption (exit 0, no traceback), not a failure."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent('''
+        import os, signal, sys
+        from maxdt_ros.ros.nodes import run_node, signal_received
+
+        class Node:
+            def run(self):
+                try:
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    for _ in range(10 ** 7):  # the handler runs between bytecodes
+                        pass
+                except KeyboardInterrupt:
+                    assert signal_received() == "SIGTERM"
+                    raise RuntimeError("Unable to convert call argument '0' to Python object") from None
+                return 3
+
+            def destroy_node(self):
+                pass
+
+        sys.exit(run_node(Node, [], prog="fake", deferred_signals=True))
+    ''')
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert "fake: interrupted (SIGTERM, surfaced as RuntimeError): exiting" in proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -14,7 +14,7 @@ import sys
 import traceback
 from typing import Callable
 
-__all__ = ["run_node", "critical", "spin_in_thread", "lazy_node", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
+__all__ = ["run_node", "critical", "signal_received", "spin_in_thread", "lazy_node", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -70,12 +70,15 @@ class _DeferredSignals:
     def __init__(self) -> None:
         self.depth = 0
         self.pending: int | None = None
+        self.received: int | None = None  # the first signal, whatever became of its exception
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
 
     def _handler(self, signum, frame) -> None:  # noqa: ARG002
+        if self.received is None:
+            self.received = signum
         if self.depth:
             self.pending = signum
             return
@@ -98,6 +101,13 @@ _DEFERRED = _DeferredSignals()
 def critical():
     """``with critical(): ...``: SIGINT/SIGTERM wait until the block is done (see _DeferredSignals)."""
     return _DEFERRED
+
+
+def signal_received() -> str | None:
+    """The name of the SIGINT/SIGTERM a deferred-signals node got (None: none). A KeyboardInterrupt
+    raised while rclpy's C++ code was calling back into Python (converting a taken message) comes
+    out as a RuntimeError; this says it was an interruption all the same."""
+    return None if _DEFERRED.received is None else signal.Signals(_DEFERRED.received).name
 
 
 def _ignore_further_interrupts() -> None:
@@ -173,7 +183,11 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
         rc = EXIT_BAD_PARAMETER
     except Exception as exc:  # noqa: BLE001 - the node failed: say why, exit non-zero
         _ignore_further_interrupts()
-        if not rclpy.ok():
+        if signal_received() is not None:
+            print(f"{prog}: interrupted ({signal_received()}, surfaced as {type(exc).__name__}): exiting",
+                  file=sys.stderr, flush=True)
+            rc = EXIT_OK
+        elif not rclpy.ok():
             # SIGINT/SIGTERM shut the context down while the node was still being built (an
             # executor or guard condition then fails to initialise): an interruption, not a failure
             _quiet_unraisable()

@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
-from . import critical, lazy_node, spin_in_thread
+from . import critical, lazy_node, signal_received, spin_in_thread
 
 NODE_NAME = "learner"
 SUMMARY = ("Run policy gradient and MAXDT-PG (Algorithm 1) over simulator nodes: role source, target or "
@@ -699,8 +699,11 @@ def _make_node_class():
                 if self._held is not None:
                     self._held, held = None, self._held
                     held.depth, held.pending = 0, None
-                self.results["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
-                self.results["error"] = f"{type(exc).__name__}: {exc}"
+                sig = signal_received()
+                interrupted = isinstance(exc, KeyboardInterrupt) or sig is not None
+                self.results["status"] = "interrupted" if interrupted else "failed"
+                self.results["error"] = f"{type(exc).__name__}: {exc}" if isinstance(exc, KeyboardInterrupt) or \
+                    not interrupted else f"KeyboardInterrupt: {sig} (surfaced as {type(exc).__name__}: {exc})"
                 self.results["recoveries"] = self._recoveries()
                 self._save()
                 cur = self._ck.get("current") or {}
