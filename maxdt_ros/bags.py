@@ -51,6 +51,8 @@ __all__ = [
     "iter_messages",
     "read_traces",
     "bag_paths",
+    "batch_digest",
+    "trajectory_digests",
     "trajectory_topics",
     "serialize_trajectories",
     "write_traces",
@@ -586,13 +588,28 @@ def bag_paths(path) -> list[Path]:
     return [_bag_dir(p)]
 
 
-def _digest(b: dict) -> bytes:
+def batch_digest(topic: str, msg) -> bytes:
+    """What makes two TrajectoryBatch messages copies of each other: topic, role, iteration, shape
+    and every array (not the header: a re-published batch has a new stamp). ``msg`` is a decoded
+    message (rosbags or rclpy)."""
     import hashlib
 
-    h = hashlib.sha1(f"{b['topic']}|{b['role']}|{b['iteration']}|{b['shape']}".encode())
-    for key in ("lengths", "states", "actions", "rewards"):
-        h.update(np.ascontiguousarray(b[key]).tobytes())
+    h = hashlib.sha1(f"{topic}|{msg.role}|{int(msg.iteration)}|{int(msg.n)},{int(msg.horizon)},{int(msg.m)},"
+                     f"{int(msg.k)}".encode())
+    for name, dtype in (("lengths", np.uint32), ("states", np.float64), ("actions", np.float64),
+                        ("rewards", np.float64)):
+        h.update(np.ascontiguousarray(np.asarray(getattr(msg, name)), dtype=dtype).tobytes())
     return h.digest()
+
+
+def trajectory_digests(paths) -> set[bytes]:
+    """:func:`batch_digest` of every TrajectoryBatch message in the bags ``paths``."""
+    out: set[bytes] = set()
+    for bp in paths:
+        topics = trajectory_topics(bp)
+        if topics:
+            out |= {batch_digest(tp, msg) for tp, _, _, msg in iter_messages(bp, topics)}
+    return out
 
 
 class Traces(NamedTuple):
@@ -692,12 +709,13 @@ def read_traces(bag_path, role: str | None = None, *, domain: str | None = None,
     for bp in paths:
         for i, (tp, _, _, msg) in enumerate(iter_messages(bp, traj)):
             b = _batch_arrays(bp, tp, i, msg)
+            b["digest"] = batch_digest(tp, msg)
             key = (b["system"], b["domain"], b["role"])
             if ((role is not None and b["role"] != role) or (domain is not None and b["domain"] != domain)
                     or (system is not None and b["system"] != system)):
                 seen[key] = seen.get(key, 0) + b["states"].shape[0]
                 continue
-            d = _digest(b)
+            d = b["digest"]
             if d in digests:
                 duplicates += 1
                 continue

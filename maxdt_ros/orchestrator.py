@@ -255,6 +255,18 @@ def _task_parameters(task) -> dict:
     return p
 
 
+def _previous_bags(run_dir: Path, record_dir: Path) -> list[str]:
+    """The run's earlier bags (``bag``, ``bag.resume<N>``) that open, in order: a resumed run's
+    recorder does not write again what they hold."""
+    def order(b: Path):
+        n = b.name[len("bag.resume"):]
+        return 0 if b.name == "bag" else int(n) if b.name.startswith("bag.resume") and n.isdigit() else None
+
+    found = [b for b in Path(run_dir).glob("bag*") if b.is_dir() and b != Path(record_dir)
+             and order(b) is not None and (b / "metadata.yaml").is_file()]
+    return [str(b) for b in sorted(found, key=order)]
+
+
 def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
                record_dir: Path | None = None) -> list[PlannedNode]:
     """The nodes of the run with their parameters (what goes into the params files)."""
@@ -307,7 +319,8 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
     if record_dir is not None:
         out.append(PlannedNode("recorder", "recorder", "/recorder", "recorder",
                                {"output": str(record_dir), "exclude": list(exp.record_exclude) or [""],
-                                "flush_period": 2.0, "drain_wait_publishers": 3.0}, False, "recorder"))
+                                "flush_period": 2.0, "drain_wait_publishers": 3.0, "skip_copies": True,
+                                "previous_bags": _previous_bags(run_dir, record_dir) or [""]}, False, "recorder"))
     return out
 
 

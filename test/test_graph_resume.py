@@ -119,12 +119,12 @@ def test_resume_ends_with_the_numbers_of_an_uninterrupted_run(resumed):
     assert len(lines) == 1 + ITERATIONS + 1
 
 
-def test_across_the_crashes_no_rollout_is_lost_and_copies_are_identical(resumed):
-    """Every iteration's rollouts are in the run's bags. A batch is published once its iteration is
-    complete, together with its checkpoint (SIGINT/SIGTERM wait for both), so a lost rollout is never
-    recorded and a repeated iteration not twice; the one batch that may have been in flight when a
-    learner stopped is published again by the resumed learner, with the same (topic, role,
-    iteration) key and the same bytes: that key is what readers de-duplicate on."""
+def test_across_the_crashes_no_rollout_is_lost_or_written_twice(resumed):
+    """Every iteration's rollouts are in the run's bags, once. A batch is published once its iteration
+    is complete, together with its checkpoint (SIGINT/SIGTERM wait for both), so a lost rollout is
+    never recorded and a repeated iteration not twice; the one batch that may have been in flight
+    when a learner stopped is published again by the resumed learner, and a resumed run's recorder
+    does not write it again if an earlier bag holds it (same topic, role, iteration and arrays)."""
     import re
 
     from maxdt_ros.bags import iter_messages
@@ -150,10 +150,12 @@ def test_across_the_crashes_no_rollout_is_lost_and_copies_are_identical(resumed)
         log = (resumed["dir"] / "logs" / f"{role}_learner.log").read_text()
         republished |= {(f"/{role}/rollouts", r, int(i)) for r, i in
                         re.findall(r"published the last checkpointed rollouts again \((\S+), iteration (\d+)\)", log)}
-    for key, copies in seen.items():
-        if len(copies) > 1:
-            assert key in republished, (key, [b for b, _ in copies])
-            assert len({d for _, d in copies}) == 1, key  # bit for bit the same batch
+    assert republished, "no learner re-published its last rollouts on resume"
+    # the recorders skipped those copies (skip_copies, seeded with the earlier bags): each key once
+    assert {k: len(c) for k, c in seen.items() if len(c) > 1} == {}
+    skipped = [json.loads((b / "recording.json").read_text()).get("skipped_copies", {}) for b in bags[1:]
+               if (b / "recording.json").is_file()]
+    assert sum(sum(x.values()) for x in skipped) >= 1, skipped  # the first resume re-published a recorded batch
     # the library reader does that de-duplication: the run folder reads as one, each rollout once
     from maxdt_ros.bags import read_traces
 

@@ -278,6 +278,42 @@ def test_a_stopping_recorder_records_until_its_publishers_leave(graph, tmp_path)
     assert summary["clean_exit"] is True and summary["drained_on_stop"] == 3
 
 
+def test_skip_copies_writes_each_batch_once_across_bags(graph, tmp_path):
+    """skip_copies: a batch an earlier bag holds, or one already written, is not written again
+    (a re-published batch has a new stamp but the same topic, role, iteration and arrays); a batch
+    with the same key but other arrays is written."""
+    g = graph
+    store = bags.make_typestore()
+    system, batches = _rollouts("cart_pole", 2, 5, 8, 3)
+    msgs = [convert.trajectories_to_msg(ro, system=system.name, role="target/target", iteration=i)
+            for i, ro in enumerate(batches)]
+    with bags.BagWriter(tmp_path / "bag", typestore=store) as w:  # the earlier bag holds batch 0
+        w.add_topic("/sc/rollouts", TRAJ)
+        ro = batches[0]
+        w.write("/sc/rollouts", bags.serialize_trajectories(store, ro.states, ro.actions, ro.rewards,
+                                                            system=system.name, role="target/target"), 5)
+    rec = g.start("recorder", parameters={"output": str(tmp_path / "bag.resume1"), "topics": ["/sc/rollouts"],
+                                          "types": [TRAJ], "skip_copies": True,
+                                          "previous_bags": [str(tmp_path / "bag")]})
+    pub = g.node.create_publisher(TrajectoryBatch, "/sc/rollouts", BURST)
+    _wait_matched(g, [pub], rec)
+    other = convert.trajectories_to_msg(batches[2], system=system.name, role="target/target", iteration=1)
+    for m in (msgs[0], msgs[1], msgs[1], other, msgs[2]):
+        m.header.stamp = g.node.get_clock().now().to_msg()
+        pub.publish(m)
+    _acked([pub])
+    g.wait_until(lambda: "skipped an exact copy of a recorded batch (2 so far)" in rec.log_text(), 20.0,
+                 "the recorder to skip the two copies", procs=[rec])
+    assert _stop(rec, signal.SIGINT) == 0, rec.log_text(3000)
+    got = [m for _, _, _, m in bags.iter_messages(tmp_path / "bag.resume1")]
+    assert [int(m.iteration) for m in got] == [1, 1, 2]
+    np.testing.assert_array_equal(np.asarray(got[1].states).reshape(batches[2].states.shape), batches[2].states)
+    summary = json.loads((tmp_path / "bag.resume1" / "recording.json").read_text())
+    assert summary["skipped_copies"] == {"/sc/rollouts": 2}
+    tr = bags.read_traces(tmp_path)  # the folder as a run: bag, then bag.resume1, each batch once
+    assert tr.iterations.tolist() == [0, 0, 1, 1, 1, 1, 2, 2] and tr.duplicates == 0
+
+
 def test_records_every_interface_topic_by_default_and_survives_two_sigints(graph, tmp_path):
     g = graph
     bag = tmp_path / "all"

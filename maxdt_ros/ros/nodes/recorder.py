@@ -123,6 +123,11 @@ def _parameters():
               "for the publishers of the recorded topics to leave the graph, recording what they still publish "
               "while they stop (the orchestrator sets it: a killed orchestrator stops all its nodes at once)",
               nonnegative),
+        Param("skip_copies", False, "bool", "do not write a TrajectoryBatch that is an exact copy of one already "
+              "recorded (same topic, role, iteration and arrays: what a resumed or restarted learner publishes "
+              "again); counted per topic as skipped_copies in the summary"),
+        Param("previous_bags", None, "str_list", "with skip_copies: bags whose TrajectoryBatch messages count as "
+              "recorded already (the earlier bags of a resumed run)"),
         Param("summary_file", "", "str", "where the counts per topic are written on exit; empty: "
               "<output>/recording.json"),
     ]
@@ -206,6 +211,22 @@ def _make_node_class():
                                     typestore=typestore,
                                     custom_data={"recorder": "maxdt_ros recorder", "node": self.get_fully_qualified_name()})
             self._flushes = 0
+            self.skipped: dict[str, int] = {}
+            self._digests: set | None = None
+            if p["skip_copies"]:
+                from ...bags import TRAJECTORY_TYPE, trajectory_digests
+
+                self._traj_type, self._traj_store = TRAJECTORY_TYPE, make_typestore([TRAJECTORY_TYPE])
+                self._digests = set()
+                for prev in [b for b in (p["previous_bags"] or []) if b.strip()]:
+                    try:
+                        found = trajectory_digests([prev])
+                    except BagError as exc:  # an unreadable old bag must not stop this recording
+                        self.get_logger().warning(f"previous bag not used for skip_copies: {exc}")
+                        continue
+                    self._digests |= found
+                    self.get_logger().info(f"skip_copies: {len(found)} trajectory batches of {prev} count as "
+                                           f"recorded")
             try:
                 for name, msgtype in self.wanted.items():
                     if msgtype:
@@ -339,8 +360,26 @@ def _make_node_class():
                     break
                 self._record(topic, got[0])
 
+        def _is_copy(self, topic: str, data: bytes) -> bool:
+            """skip_copies: True for a TrajectoryBatch already recorded (remembered otherwise)."""
+            from ...bags import batch_digest
+
+            try:
+                d = batch_digest(topic, self._traj_store.deserialize_cdr(bytes(data), self._traj_type))
+            except Exception:  # noqa: BLE001 - not decodable here: record it as it is
+                return False
+            if d in self._digests:
+                self.skipped[topic] = self.skipped.get(topic, 0) + 1
+                self.get_logger().info(f"{topic}: skipped an exact copy of a recorded batch "
+                                       f"({sum(self.skipped.values())} so far)")
+                return True
+            self._digests.add(d)
+            return False
+
         def _record(self, topic: str, data: bytes) -> None:
             self.received += 1
+            if self._digests is not None and self.wanted.get(topic) == self._traj_type and self._is_copy(topic, data):
+                return
             if topic not in self.writer.topics:
                 self._add_to_bag(topic)
             flushed_before = len(self.writer.segments)
@@ -410,6 +449,7 @@ def _make_node_class():
                     self._add_to_bag(topic)
             summary = self.writer.close()
             summary.update(clean_exit=self.failure is None, failure=self.failure, drained_on_stop=drained,
+                           skipped_copies=dict(self.skipped),
                            wall_time_s=round(time.monotonic() - self.started, 3))
             try:
                 with open(self.summary_file, "w", encoding="utf-8") as fh:
