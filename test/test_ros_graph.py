@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from ros_util import Graph, graph, processes_with_env  # noqa: F401  (fixtures)
+from ros_util import Graph, graph, processes_with_env, wait_gone  # noqa: F401  (fixtures)
 
 from maxdt_interfaces.msg import InterStateMapping as MappingMsg  # noqa: E402
 
@@ -188,15 +188,14 @@ def test_sigint_to_the_orchestrator_leaves_no_child(graph, tmp_path):
                           f"os.execv(sys.executable, {argv!r})"], label="orchestrator")
     g.wait_until(lambda: "[target  ] target" in proc.log_text(), 120, "the target learner's first iterations",
                  procs=[proc])
-    children = processes_with_env("ROS_DOMAIN_ID", str(g.domain_id))
-    assert len(children) >= 8, children  # the orchestrator and its seven nodes
-    t0 = time.monotonic()
+    children = [p for p in processes_with_env("ROS_DOMAIN_ID", str(g.domain_id)) if p != proc.pid]
+    assert len(children) >= 7, children  # its seven nodes
     proc.send_signal(signal.SIGINT)
-    rc = proc.proc.wait(timeout=60)
+    gone = wait_gone(children, 5.0, "the orchestrator's nodes after SIGINT")  # the bound
+    rc = proc.proc.wait(timeout=60)  # then it writes the results and plots
     assert rc == 130, proc.log_text()
-    g.wait_until(lambda: not processes_with_env("ROS_DOMAIN_ID", str(g.domain_id)), 10,
-                 "every child of the orchestrator to be gone", procs=[])
-    assert time.monotonic() - t0 < 15
+    assert not processes_with_env("ROS_DOMAIN_ID", str(g.domain_id))
+    print(f"\nSIGINT: every node gone after {gone:.2f} s")
     res = json.loads((_run_dir(tmp_path / "runs") / "results.json").read_text())
     assert res["status"] == "interrupted" and res["partial"] is True
     assert res["learners"]["target"]["status"] == "interrupted"
