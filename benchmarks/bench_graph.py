@@ -31,12 +31,7 @@ import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-if sys.prefix not in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-    os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join(
-        [sys.prefix] + [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p])
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import _ros_bench_env  # noqa: E402,F401 - sets the environment before rclpy loads
 
 import numpy as np  # noqa: E402
 

@@ -51,6 +51,7 @@ __all__ = [
     "iter_messages",
     "read_traces",
     "bag_paths",
+    "run_bags",
     "batch_digest",
     "trajectory_digests",
     "trajectory_topics",
@@ -574,17 +575,21 @@ def trajectory_topics(path) -> list[str]:
         reader.close()
 
 
+def run_bags(run_dir) -> list[Path]:
+    """The bag folders of a run folder (``maxdt run --record``): ``bag``, then ``bag.resume1``,
+    ``bag.resume2``, ... (one per resume), in that order; not checked to be bags."""
+    def order(b: Path):
+        n = b.name[len("bag.resume"):]
+        return 0 if b.name == "bag" else int(n) if b.name.startswith("bag.resume") and n.isdigit() else None
+
+    return sorted((b for b in Path(run_dir).glob("bag*") if b.is_dir() and order(b) is not None), key=order)
+
+
 def bag_paths(path) -> list[Path]:
-    """The bags at ``path``: the bag itself, or, for a run folder (``maxdt run --record``), its
-    ``bag`` followed by ``bag.resume1``, ``bag.resume2``, ... (one per resume), in that order."""
+    """The bags at ``path``: the bag itself, or, for a run folder, its :func:`run_bags`."""
     p = Path(path)
     if p.is_dir() and not (p / "metadata.yaml").is_file() and (p / "bag").is_dir():
-        def order(b: Path) -> int:
-            return 0 if b.name == "bag" else int(b.name[len("bag.resume"):])
-
-        found = [b for b in p.iterdir() if b.is_dir() and (b.name == "bag" or (
-            b.name.startswith("bag.resume") and b.name[len("bag.resume"):].isdigit()))]
-        return [_bag_dir(b) for b in sorted(found, key=order)]
+        return [_bag_dir(b) for b in run_bags(p)]
     return [_bag_dir(p)]
 
 

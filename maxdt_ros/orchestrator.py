@@ -256,15 +256,11 @@ def _task_parameters(task) -> dict:
 
 
 def _previous_bags(run_dir: Path, record_dir: Path) -> list[str]:
-    """The run's earlier bags (``bag``, ``bag.resume<N>``) that open, in order: a resumed run's
-    recorder does not write again what they hold."""
-    def order(b: Path):
-        n = b.name[len("bag.resume"):]
-        return 0 if b.name == "bag" else int(n) if b.name.startswith("bag.resume") and n.isdigit() else None
+    """The run's earlier bags that open, in order: a resumed run's recorder does not write again
+    what they hold."""
+    from .bags import run_bags
 
-    found = [b for b in Path(run_dir).glob("bag*") if b.is_dir() and b != Path(record_dir)
-             and order(b) is not None and (b / "metadata.yaml").is_file()]
-    return [str(b) for b in sorted(found, key=order)]
+    return [str(b) for b in run_bags(run_dir) if b != Path(record_dir) and (b / "metadata.yaml").is_file()]
 
 
 def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,

@@ -14,7 +14,7 @@ import sys
 import traceback
 from typing import Callable
 
-__all__ = ["run_node", "critical", "signal_received", "spin_in_thread", "lazy_node", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
+__all__ = ["run_node", "critical", "signal_received", "BackgroundSpin", "lazy_node", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -35,26 +35,37 @@ def lazy_node(make_class: Callable[[], type], doc: str = "") -> Callable[..., ob
     return factory
 
 
-def spin_in_thread(node, executor):
-    """Spin ``executor`` (holding ``node``) in a daemon thread: the node's parameter services,
-    timers and ordinary callbacks, while the main thread runs its hot path on manual entities.
-    Shutdown races end the thread quietly; anything else is logged."""
-    import threading
+class BackgroundSpin:
+    """A SingleThreadedExecutor holding ``node``, spun in a daemon thread: the node's parameter
+    services, timers and ordinary callbacks, while the main thread runs its hot path on manual
+    entities. Shutdown races end the thread quietly; anything else is logged. :meth:`stop` shuts
+    the executor down and joins the thread."""
 
-    def spin() -> None:
+    def __init__(self, node) -> None:
+        import threading
+
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = node
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+        self.thread = threading.Thread(target=self._spin, name="executor", daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
         from rclpy.executors import ExternalShutdownException
 
         try:
-            executor.spin()
+            self.executor.spin()
         except (ExternalShutdownException, KeyboardInterrupt):
             pass
         except Exception as exc:  # noqa: BLE001 - shutdown races
-            if node.context.ok():
-                node.get_logger().error(f"executor thread: {exc}")
+            if self.node.context.ok():
+                self.node.get_logger().error(f"executor thread: {exc}")
 
-    thread = threading.Thread(target=spin, name="executor", daemon=True)
-    thread.start()
-    return thread
+    def stop(self) -> None:
+        self.executor.shutdown(timeout_sec=1.0)
+        self.thread.join(timeout=2.0)
 
 
 class _DeferredSignals:

@@ -52,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
-from . import critical, lazy_node, signal_received, spin_in_thread
+from . import BackgroundSpin, critical, lazy_node, signal_received
 
 NODE_NAME = "learner"
 SUMMARY = ("Run policy gradient and MAXDT-PG (Algorithm 1) over simulator nodes: role source, target or "
@@ -199,8 +199,7 @@ def _make_node_class():
                                                              callback_group=manual)
                 self._policy_sub = self.create_subscription(PolicyParameters, p["source_policy_topic"], _noop,
                                                             qos.LATCHED, callback_group=manual)
-            self._executor = None
-            self._thread = None
+            self._spin = None  # the executor thread of run()
             self._held = None  # an open critical section (publish, then checkpoint) of the tracking phase
             self._publish_diagnostics()
             self.get_logger().info(f"role {self.role}, scenario {self.sc.name}{' (quick)' if p['quick'] else ''}, "
@@ -681,11 +680,7 @@ def _make_node_class():
         # ------------------------------------------------------------- run
 
         def run(self) -> int:
-            from rclpy.executors import SingleThreadedExecutor
-
-            self._executor = SingleThreadedExecutor(context=self.context)
-            self._executor.add_node(self)
-            self._thread = spin_in_thread(self, self._executor)
+            self._spin = BackgroundSpin(self)
             try:
                 self._wait_for_followers()
                 self._republish_progress()
@@ -762,12 +757,9 @@ def _make_node_class():
             for env in self.envs:
                 env.close()
             self.envs = []
-            if self._executor is not None:
-                self._executor.shutdown(timeout_sec=1.0)
-                self._executor = None
-            if self._thread is not None:
-                self._thread.join(timeout=2.0)
-                self._thread = None
+            if self._spin is not None:
+                self._spin.stop()
+                self._spin = None
 
     return LearnerNode
 

@@ -37,7 +37,7 @@ import uuid
 import numpy as np
 
 from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
-from . import lazy_node, spin_in_thread
+from . import BackgroundSpin, lazy_node
 
 NODE_NAME = "simulator"
 SUMMARY = ("Simulate one of the systems (mass_spring_damper, cart_pole, three_link_cart_pole, quadrotor) for a "
@@ -172,8 +172,7 @@ def _make_node_class():
             self._desc_pub.publish(String(data=json.dumps({**describe(sys_, self.mode, p["batch_size"]),
                                                            "instance": self.instance})))
             self._publish_diagnostics()
-            self._executor = None
-            self._thread = None
+            self._spin = None  # the executor thread of run()
             self.get_logger().info(
                 f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
                 + (f", params {overrides}" if overrides else ""))
@@ -403,24 +402,18 @@ def _make_node_class():
 
         def run(self) -> int:
             import rclpy
-            from rclpy.executors import SingleThreadedExecutor
 
             if self.mode == "freerun":
                 rclpy.spin(self)
                 return 0
-            self._executor = SingleThreadedExecutor(context=self.context)
-            self._executor.add_node(self)
-            self._thread = spin_in_thread(self, self._executor)
+            self._spin = BackgroundSpin(self)
             self._hot_loop()
             return 0
 
         def close(self) -> None:
-            if self._executor is not None:
-                self._executor.shutdown(timeout_sec=1.0)
-                self._executor = None
-            if self._thread is not None:
-                self._thread.join(timeout=2.0)
-                self._thread = None
+            if self._spin is not None:
+                self._spin.stop()
+                self._spin = None
 
     return SimulatorNode
 
