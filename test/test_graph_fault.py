@@ -95,7 +95,9 @@ def test_a_killed_simulator_is_restarted_and_the_lost_rollout_repeated(two_runs)
 
     slog = (a["dir"] / "logs" / "source_learner.log").read_text()
     m = re.search(r"resume: pi\*_S training from stage (\d)/2, iteration (\d+)/%d" % SOURCE_STAGE, slog)
-    assert m and m.group(1) == "2" and int(m.group(2)) >= 3, slog[-3000:]
+    # killed once stage 2's third iteration was logged: its checkpoint is written just after the
+    # log line, so the resume starts after the second or the third
+    assert m and m.group(1) == "2" and int(m.group(2)) >= 2, slog[-3000:]
     done = [int(i) for i in re.findall(r"source iteration (\d+)/%d" % (2 * SOURCE_STAGE), slog)]
     assert sorted(set(done)) == list(range(1, 2 * SOURCE_STAGE + 1))  # every iteration, repeated at most once
     assert res["nodes"]["source_learner"]["restarts"] == 1
