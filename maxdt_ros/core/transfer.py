@@ -23,7 +23,7 @@ from .mapping import InterStateMapping
 from .pg import PGConfig, PGResult, Rollouts, evaluate, policy_gradient, rollout
 from .policy import LinearGaussianPolicy
 from .systems import System
-from .uma import align
+from .align import AlignContext, Traces, align as align_traces
 
 __all__ = [
     "STREAMS",
@@ -116,8 +116,13 @@ class TransferConfig:
     sigma: float = 1.0
     init_sigma: float | None = None
     random_scale: float = 1.0
+    aligner: dict = field(default_factory=lambda: {"name": "uma"})
 
     def __post_init__(self) -> None:
+        if isinstance(self.aligner, str):
+            self.aligner = {"name": self.aligner}
+        if not isinstance(self.aligner, dict) or not isinstance(self.aligner.get("name"), str):
+            raise ValueError(f"aligner: expected a name or a mapping with 'name', got {self.aligner!r}")
         for name in ("n_source", "n_target", "k", "stride", "m", "init_repeats"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
@@ -185,18 +190,39 @@ def trace_points(states: np.ndarray, stride: int = 1) -> np.ndarray:
     return states[:, ::stride].reshape(-1, states.shape[2])
 
 
-def learn_mapping(source_states: np.ndarray, target_states: np.ndarray, cfg: TransferConfig,
-                  source_system: System, target_system: System) -> InterStateMapping:
-    """Lines 1-2: the modified UMA on the flattened traces gives χ_S and χ_S⁺."""
-    Xs = trace_points(source_states, cfg.stride)
-    Xt = trace_points(target_states, cfg.stride)
-    if Xs.shape[1] != source_system.state_dim or Xt.shape[1] != target_system.state_dim:
-        raise ValueError(
-            f"trace dims {Xs.shape[1]} / {Xt.shape[1]} do not match {source_system.name} "
-            f"({source_system.state_dim}) / {target_system.name} ({target_system.state_dim})"
-        )
-    return align(Xs, Xt, k=cfg.k, mu=cfg.mu, d=cfg.d, scale=cfg.scale, graph=cfg.graph, top_q=cfg.top_q,
-                 constraint=cfg.constraint, center=cfg.center, source_domain=source_system.name, target_domain=target_system.name, feature_map="state")
+def aligner_spec(cfg: TransferConfig) -> tuple[str, dict]:
+    """The aligner's name and parameters; ``uma`` takes its defaults from the config's UMA fields."""
+    name = cfg.aligner["name"]
+    params = {k: v for k, v in cfg.aligner.items() if k != "name"}
+    if name == "uma":
+        params = {"k": cfg.k, "mu": cfg.mu, "d": cfg.d, "scale": cfg.scale, "graph": cfg.graph, "top_q": cfg.top_q,
+                  "constraint": cfg.constraint, "center": cfg.center, "stride": cfg.stride, **params}
+    return name, params
+
+
+def learn_mapping(source, target, cfg: TransferConfig, source_system: System, target_system: System,
+                  source_policy: LinearGaussianPolicy | None = None) -> InterStateMapping:
+    """Lines 1-2: the configured aligner (default: the paper's UMA) on the traces gives χ_S and χ_S⁺.
+
+    ``source`` / ``target``: :class:`~maxdt_ros.core.align.Traces`, :class:`Rollouts` or state
+    arrays (n, H+1, m) (then aligners that need actions cannot run).
+    """
+    src, tgt = _traces(source), _traces(target)
+    for tr, sys_ in ((src, source_system), (tgt, target_system)):
+        if tr.states.shape[2] != sys_.state_dim:
+            raise ValueError(f"trace dims {src.states.shape[2]} / {tgt.states.shape[2]} do not match {source_system.name} "
+                             f"({source_system.state_dim}) / {target_system.name} ({target_system.state_dim})")
+    name, params = aligner_spec(cfg)
+    ctx = AlignContext(source_system=source_system, target_system=target_system, source_policy=source_policy)
+    return align_traces(name, src, tgt, params, ctx)
+
+
+def _traces(x) -> Traces:
+    if isinstance(x, Traces):
+        return x
+    if isinstance(x, Rollouts):
+        return Traces(x.states, x.actions)
+    return Traces(np.asarray(x, dtype=np.float64))
 
 
 def reflect(mapping: InterStateMapping, source_env: BatchedEnv, source_policy: LinearGaussianPolicy,
@@ -308,8 +334,9 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
     """Algorithm 1 in-process: χ_S, θ_T⁽⁰⁾ and (with ``improve``) PG on the target from θ_T⁽⁰⁾.
 
     ``mapping`` skips lines 1-2 (e.g. a mapping learned from recorded bags). ``source_states`` /
-    ``target_states`` ((n, H+1, m) arrays, e.g. read from a bag) replace the sampled alignment
-    traces of line 1; the random streams are drawn the same either way.
+    ``target_states`` ((n, H+1, m) arrays, :class:`~maxdt_ros.core.align.Traces` or
+    :class:`Rollouts`, e.g. read from a bag) replace the sampled alignment traces of line 1; the
+    random streams are drawn the same either way.
     """
     ssys, tsys = source_env.system, target_env.system
     if source_policy.action_dim != ssys.action_dim or not source_policy.state_dim_ok(ssys.state_dim):
@@ -322,13 +349,13 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
     if mapping is None:
         if source_states is None:
             source_states = sample_traces(source_env, source_policy, cfg.n_source, rngs["source_traces"],
-                                          cfg.source_trace_horizon).states
+                                          cfg.source_trace_horizon)
         if target_states is None:
             target_states = sample_traces(target_env, random_policy, cfg.n_target, rngs["target_traces"],
-                                          cfg.target_trace_horizon).states
+                                          cfg.target_trace_horizon)
         timings["traces"] = time.perf_counter() - t0
         t1 = time.perf_counter()
-        mapping = learn_mapping(source_states, target_states, cfg, ssys, tsys)
+        mapping = learn_mapping(source_states, target_states, cfg, ssys, tsys, source_policy)
         timings["align"] = time.perf_counter() - t1
     starts = tsys.sample_start(rngs["start_states"], cfg.m)
     t2 = time.perf_counter()
