@@ -2,7 +2,10 @@
 #   ros2 run maxdt_ros learner --ros-args --params-file <this> -r __ns:=/source     (role source)
 #   ros2 run maxdt_ros learner --ros-args --params-file <this> -r __ns:=/target     (role target)
 #   ros2 run maxdt_ros learner --ros-args --params-file <this> -r __ns:=/baseline   (role baseline)
-# with simulators in /source_sim, /target_sim, /baseline_sim and the alignment node in /alignment.
+# with simulators in /source_sim (simulator_mass_spring_damper.yaml), /target_sim and /baseline_sim
+# (simulator_sm_to_sm_target.yaml) and the alignment node in /alignment (alignment.yaml, whose
+# n_source/n_target match quick: true). Results: maxdt_results/<role>-<time>-<pid>.json under the
+# directory each learner was started in ({role}, {time}, {pid} are replaced: a file per run).
 /source/learner:
   ros__parameters:
     role: source
@@ -21,7 +24,7 @@
     source_simulator: /source_sim
     mapping_topic: /alignment/chi_s
     source_policy_topic: /source/policy
-    results_file: /tmp/maxdt_target.json
+    results_file: "maxdt_results/{role}-{time}-{pid}.json"
 /baseline/learner:
   ros__parameters:
     role: baseline
@@ -29,3 +32,4 @@
     quick: true
     seed: 0
     simulator: /baseline_sim
+    results_file: "maxdt_results/{role}-{time}-{pid}.json"

@@ -68,9 +68,9 @@ class Graph:
         self.procs.append(proc)
         return proc
 
-    def run_command(self, cmd, *, label: str, env_extra: dict | None = None) -> NodeProcess:
+    def run_command(self, cmd, *, label: str, env_extra: dict | None = None, cwd=None) -> NodeProcess:
         env = dict(self.env, **(env_extra or {}))
-        proc = NodeProcess(label, cmd, env=env, log_path=self.log_dir / f"{label}.log")
+        proc = NodeProcess(label, cmd, env=env, log_path=self.log_dir / f"{label}.log", cwd=cwd)
         self.procs.append(proc)
         return proc
 

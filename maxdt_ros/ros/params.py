@@ -1,9 +1,21 @@
 """Node parameters: declared up front with descriptions, read once, validated with a clear error.
 
 Each node lists its parameters as :class:`Param` specs. :func:`declare_and_read` declares them
-(read-only, with the description and the expected type shown by ``ros2 param describe``), reads
-them once and validates them; a wrong value raises :class:`ParameterError` naming the parameter,
-the value and what was expected. :func:`help_text` renders the same specs for ``--help``.
+(read-only unless the spec says otherwise: the description then ends with "read-only: restart the
+node to change it", which ``ros2 param describe`` shows), reads them once and validates them; a
+wrong value raises :class:`ParameterError` naming the parameter, the value and what was expected.
+:func:`help_text` renders the same specs for ``--help``.
+
+Two checks make the nodes behave as ROS users expect (both run by
+:func:`maxdt_ros.ros.nodes.run_node` once a node is built):
+
+* :func:`refuse_undeclared`: a parameter given on the command line or in a params file that the
+  node never declared is an error naming the closest declared name (``-p sytem:=quadrotor`` would
+  otherwise start a cart-pole in silence: rclpy ignores overrides of undeclared names).
+* :func:`refuse_sim_time`: ``use_sim_time`` is refused at start-up and at run time with the
+  reason: the simulators are stepped by commands or by their own wall-clock timer, nothing
+  publishes ``/clock``, so a node following simulated time would stop (a free-run simulator's
+  timer would never fire again).
 """
 
 from __future__ import annotations
@@ -12,7 +24,15 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-__all__ = ["ParameterError", "Param", "declare_and_read", "help_text", "positive", "nonnegative", "one_of"]
+__all__ = ["ParameterError", "Param", "declare_and_read", "help_text", "positive", "nonnegative", "one_of",
+           "READ_ONLY_NOTE", "closest_name", "refuse_undeclared", "refuse_sim_time", "expand_path"]
+
+#: appended to every read-only parameter's description (``ros2 param describe`` shows it)
+READ_ONLY_NOTE = "read-only: set at start-up (-p or --params-file); restart the node to change it"
+
+#: parameters rclpy declares on every node itself
+_BUILTIN = ("use_sim_time", "start_type_description_service")
+_BUILTIN_PREFIXES = ("qos_overrides.",)
 
 
 class ParameterError(ValueError):
@@ -67,6 +87,10 @@ def _coerce(spec: Param, value):
     """ROS gives arrays as array.array / lists and may give ints for floats; normalise."""
     if value is None:
         return None
+    if spec.default is None and value in ("null", "~", "None"):
+        # ``ros2 param dump`` writes an unset parameter as ``null``, and rcl's YAML reader gives it
+        # back as the string "null": read it as "unset" again, so a dump loads back
+        return None
     if spec.kind in ("float_list", "str_list", "int_list") and not isinstance(value, (list, tuple, str)):
         try:
             value = list(value)
@@ -98,6 +122,7 @@ def declare_and_read(node, specs: Sequence[Param]) -> dict[str, Any]:
             read_only=True,
             dynamic_typing=True,
         )
+        desc.description = f"{spec.description} ({READ_ONLY_NOTE})"
         param = node.declare_parameter(spec.name, spec.default, desc)
         value = _coerce(spec, param.value)
         if value is not None and spec.check is not None:
@@ -118,3 +143,70 @@ def help_text(prog: str, summary: str, specs: Sequence[Param], extra: str = "") 
     if extra:
         lines += ["", extra]
     return "\n".join(lines)
+
+
+def closest_name(name: str, known) -> str | None:
+    """The declared name nearest to ``name`` (difflib's ratio, at least 0.6), or None."""
+    import difflib
+
+    hit = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return hit[0] if hit else None
+
+
+def refuse_undeclared(node) -> None:
+    """Raise :class:`ParameterError` if a parameter override given to ``node`` (``-p``, a params
+    file) names no parameter the node declared, naming the closest declared one.
+
+    rclpy keeps such overrides in ``node._parameter_overrides`` and never looks at them again, so
+    without this check a misspelt name is silently ignored."""
+    overrides = getattr(node, "_parameter_overrides", None) or {}
+    declared = set(node._parameters)
+    unknown = sorted(k for k in overrides if k not in declared and k not in _BUILTIN
+                     and not k.startswith(_BUILTIN_PREFIXES))
+    if not unknown:
+        return
+    name = unknown[0]
+    near = closest_name(name, declared)
+    hint = f"; did you mean '{near}'?" if near else ""
+    rest = f" (also unknown: {', '.join(unknown[1:])})" if len(unknown) > 1 else ""
+    raise ParameterError(f"parameter '{name}': {node.get_name()} has no such parameter{hint}{rest} "
+                         f"(`--help` lists them)")
+
+
+SIM_TIME_REASON = ("use_sim_time is not supported: the simulators are stepped by commands (lock-step) or by "
+                   "their own wall-clock timer (free-run) and nothing publishes /clock, so a node on simulated "
+                   "time would stop")
+
+
+def refuse_sim_time(node) -> None:
+    """Refuse ``use_sim_time: true`` at start-up (ParameterError) and at run time (a set-parameters
+    callback that answers ``successful: false`` with :data:`SIM_TIME_REASON`)."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    if node.get_parameter("use_sim_time").value:
+        raise ParameterError(f"parameter 'use_sim_time' = true: {SIM_TIME_REASON}")
+
+    def on_set(params):
+        for prm in params:
+            if prm.name == "use_sim_time" and prm.value:
+                return SetParametersResult(successful=False, reason=SIM_TIME_REASON)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
+
+
+def expand_path(template: str, *, node: str = "", role: str = "") -> str:
+    """A file name with ``{time}`` (UTC, ``YYYYmmdd-HHMMSS``), ``{pid}``, ``{node}`` (the node's
+    name with ``/`` as ``_``) and ``{role}`` replaced, so that one params file gives every run (and
+    every user) its own file; ``~`` is expanded. Other braces are left as they are."""
+    import os
+    import time as _time
+
+    if not template:
+        return template
+    fields = {"time": _time.strftime("%Y%m%d-%H%M%S", _time.gmtime()), "pid": str(os.getpid()),
+              "node": node.strip("/").replace("/", "_"), "role": role}
+    out = template
+    for key, value in fields.items():
+        out = out.replace("{" + key + "}", value)
+    return os.path.expanduser(out)

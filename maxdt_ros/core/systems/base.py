@@ -22,7 +22,7 @@ def as_batch(x, width: int, what: str) -> np.ndarray:
         raise ValueError(f"{what}: expected shape (n, {width}), got {np.shape(x)}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(f"{what}: non-finite value {arr[tuple(bad)]!r} at index {tuple(int(i) for i in bad)}")
+        raise ValueError(f"{what}: non-finite value {float(arr[tuple(bad)])!r} at index {tuple(int(i) for i in bad)}")
     return arr
 
 
@@ -78,6 +78,9 @@ class System:
     name: ClassVar[str] = ""
     state_names: ClassVar[tuple[str, ...]] = ()
     action_names: ClassVar[tuple[str, ...]] = ()
+    #: indices of the state components that are angles, in which the dynamics are 2 pi-periodic
+    #: (a free-running simulator node wraps them to [-pi, pi) for publishing)
+    angle_indices: ClassVar[tuple[int, ...]] = ()
     parameter_defaults: ClassVar[dict[str, float]] = {}
     #: parameters that must be > 0 (masses, lengths, inertias, ...); others only finite (>= 0 if
     #: listed in ``nonnegative_parameters``)
@@ -116,11 +119,11 @@ class System:
                 raise ValueError(f"{self.name}: parameter {key!r} must be a number, got {value!r}") from None
         for key, value in p.items():
             if not np.isfinite(value):
-                raise ValueError(f"{self.name}: parameter {key!r} must be finite, got {value!r}")
+                raise ValueError(f"{self.name}: parameter {key!r} must be finite, got {float(value)!r}")
             if key in self.positive_parameters and value <= 0:
-                raise ValueError(f"{self.name}: parameter {key!r} must be > 0, got {value!r}")
+                raise ValueError(f"{self.name}: parameter {key!r} must be > 0, got {float(value)!r}")
             if key in self.nonnegative_parameters and value < 0:
-                raise ValueError(f"{self.name}: parameter {key!r} must be >= 0, got {value!r}")
+                raise ValueError(f"{self.name}: parameter {key!r} must be >= 0, got {float(value)!r}")
         self.params: dict[str, float] = p
         self.dt = float(self.default_dt if dt is None else dt)
         if not np.isfinite(self.dt) or self.dt <= 0:

@@ -20,6 +20,7 @@ from .base import System
 class CartPole(System):
     name = "cart_pole"
     state_names = ("x", "x_dot", "theta", "theta_dot")
+    angle_indices = (2,)
     action_names = ("force",)
     parameter_defaults = {
         "cart_mass": 1.0,

@@ -47,6 +47,7 @@ from .base import System
 class Quadrotor(System):
     name = "quadrotor"
     state_names = ("roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate")
+    angle_indices = (0, 1, 2)
     action_names = ("force1", "force2", "force3", "force4")
     parameter_defaults = {
         "mass": 0.52,  # kg, OS4 (Bouabdallah 2007)

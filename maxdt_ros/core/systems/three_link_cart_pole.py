@@ -40,6 +40,7 @@ class ThreeLinkCartPole(System):
     state_names = (
         "x", "x_dot", "theta1", "theta1_dot", "theta2", "theta2_dot", "theta3", "theta3_dot"
     )
+    angle_indices = (2, 4, 6)
     action_names = ("force",)
     parameter_defaults = {
         "cart_mass": 1.0,

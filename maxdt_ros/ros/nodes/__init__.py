@@ -1,7 +1,8 @@
 """The nodes of the graph, each a thin rclpy Node over the core plus a ``main()``.
 
 :func:`run_node` is the shared ``main()`` body (the ros2/examples shape): ``--help`` without
-starting ROS; ``rclpy.init``; build the node; run it; on SIGINT (once or twice) or SIGTERM destroy
+starting ROS; ``rclpy.init``; build the node; refuse parameters it does not declare (naming the
+closest declared one) and ``use_sim_time`` (see :mod:`maxdt_ros.ros.params`); run it; on SIGINT (once or twice) or SIGTERM destroy
 the node and shut down cleanly; a bad parameter prints one clear line and exits 2; any other
 failure is logged with its traceback and exits 1.
 """
@@ -164,7 +165,7 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from ..params import ParameterError
+    from ..params import ParameterError, refuse_sim_time, refuse_undeclared
 
     try:
         if deferred_signals:
@@ -181,6 +182,8 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     rc = EXIT_OK
     try:
         node = factory()
+        refuse_undeclared(node)
+        refuse_sim_time(node)
         result = node.run()
         rc = int(result or 0)
     except (KeyboardInterrupt, ExternalShutdownException) as exc:

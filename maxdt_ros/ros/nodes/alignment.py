@@ -250,6 +250,23 @@ def _make_node_class():
                 f"in {seconds:.2f} s")
             self._publish_diagnostics()
 
+        def _warn_waiting(self) -> None:
+            """A waiting node says what it waits for and what it has (WARN, at most every 10 s)."""
+            if time.monotonic() - self.started < 10.0:
+                return
+            have = []
+            for k in ("source", "target"):
+                dom, n = self.domains[k], self.p[f"n_{k}"]
+                if dom.count < n:
+                    where = self.p[f"{k}_bag"] or self.p[f"{k}_topic"]
+                    have.append(f"{dom.count}/{n} {k} traces on {where}"
+                                + (f" (iteration {dom.iteration})" if dom.iteration >= 0 else ""))
+            if have:
+                self.get_logger().warning(
+                    f"still waiting for enough traces to align: {', '.join(have)}; a learner publishes its "
+                    f"scenario's n_source/n_target traces once (quick: fewer), so n_source/n_target here must "
+                    f"not exceed them", throttle_duration_sec=10.0)
+
         def run(self) -> int:
             from rclpy.executors import SingleThreadedExecutor
 
@@ -260,6 +277,8 @@ def _make_node_class():
                     executor.spin_once(timeout_sec=0.5)
                     if self.p["exit_after"] and self.published >= self.p["exit_after"]:
                         return 0
+                    if not self.published:
+                        self._warn_waiting()
                     if self.p["max_wait"] and not self.published and \
                             time.monotonic() - self.started > self.p["max_wait"]:
                         s, t = self.domains["source"].count, self.domains["target"].count

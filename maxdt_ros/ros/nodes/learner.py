@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
+from ..params import Param, ParameterError, declare_and_read, expand_path, help_text, nonnegative, one_of
 from . import BackgroundSpin, critical, lazy_node, signal_received
 
 NODE_NAME = "learner"
@@ -75,7 +75,8 @@ PARAMETERS = [
     Param("baseline_init", "random", "str", "baseline role: initial policy", one_of("random", "zero")),
     Param("evaluate", True, "bool", "evaluate the deterministic policy on the scenario's evaluation starts "
           "before every update and after the last (the learning curve)"),
-    Param("results_file", "", "str", "write the history as JSON here at the end (empty: do not)"),
+    Param("results_file", "", "str", "write the history as JSON here at the end (empty: do not); {role}, "
+          "{time}, {pid} and {node} are replaced, so one params file gives each run its own file"),
     Param("step_timeout", 10.0, "float", "seconds to wait for a simulator's answer",
           lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
     Param("connect_timeout", 60.0, "float", "seconds to wait for a simulator to appear in the graph",
@@ -164,6 +165,8 @@ def _make_node_class():
         def __init__(self, **kwargs) -> None:
             super().__init__(NODE_NAME, **kwargs)
             p = declare_and_read(self, PARAMETERS)
+            # {role}, {time}, {pid}, {node}: one params file, a results file per run and user
+            p["results_file"] = expand_path(p["results_file"], node=self.get_fully_qualified_name(), role=p["role"])
             self.p = p
             self.role = p["role"]
             self.sc = load_scenario_from_params(p)
@@ -205,6 +208,7 @@ def _make_node_class():
             self.get_logger().info(f"role {self.role}, scenario {self.sc.name}{' (quick)' if p['quick'] else ''}, "
                                    f"seed {p['seed']}, simulator{'s' if len(self.sim_namespaces) > 1 else ''} "
                                    f"{', '.join(self.sim_namespaces)}"
+                                   + (f"; results to {p['results_file']}" if p["results_file"] else "")
                                    + (f"; resuming from {p['checkpoint_file']} ({self.results['resumed_from']})"
                                       if self.checkpoint is not None else ""))
 
@@ -376,6 +380,10 @@ def _make_node_class():
                     left = deadline - time.monotonic()
                     if left <= 0:
                         raise TimeoutError(f"no {what} on {sub.topic_name} within {timeout:g} s")
+                    # a waiting node says what it waits for (WARN, throttled)
+                    self.get_logger().warning(
+                        f"waiting for {what} on {sub.topic_name} ({sub.get_publisher_count()} publisher(s) so far)",
+                        throttle_duration_sec=10.0, skip_first=True)
                     waiter.wait(min(left, 5.0))
             finally:
                 waiter.destroy()
@@ -702,7 +710,8 @@ def _make_node_class():
                 self.results["recoveries"] = self._recoveries()
                 self._save()
                 cur = self._ck.get("current") or {}
-                self.get_logger().info(f"{self.results['status']} ({self.results['error']}); checkpointed: "
+                log = self.get_logger().info if interrupted else self.get_logger().error
+                log(f"{self.results['status']} ({self.results['error']}); checkpointed: "
                                        f"{sorted(self._ck['completed'])}" + (
                                            f", {cur.get('phase')} after {self._iterations_in(cur)} iterations"
                                            if cur else ""))

@@ -10,6 +10,17 @@ Topics and services (relative to the node's namespace)::
     imu           sensor_msgs/Imu                 out  instead of joint_states for the quadrotor
     description   std_msgs/String (JSON)          out  latched: system, names, parameters, dt, ..., instance
     diagnostics   std_msgs/String (JSON)          out  latched: counters (rejected_commands, ...), last error
+    /diagnostics  diagnostic_msgs/DiagnosticArray out  the same as one DiagnosticStatus (the ROS tools'
+                                                       topic: rqt_robot_monitor, Foxglove); both at
+                                                       ``diagnostics_rate`` Hz and at once on a change
+                                                       (reset, rejection)
+
+The quadrotor is attitude-only (roll, pitch, yaw and their rates; no position): ``imu`` carries
+the orientation as a quaternion and ``angular_velocity`` as *body* rates (p, q, r), converted
+from the state's Euler-angle rates with the ZYX kinematics, as sensor_msgs/Imu defines it. In
+free-run the angles of the state (every system's ``angle_indices``) are wrapped to [-pi, pi)
+after each tick; the dynamics are 2 pi-periodic in them, so this changes nothing but the numbers
+published. Lock-step states are never wrapped (they are the core's, bit for bit).
 
 Lock-step protocol: a reset with ``episode_id`` e starts episode e at step 0 (the response carries
 the step-0 StateBatch, which is also published on ``state``). A CommandBatch is applied only if its
@@ -36,7 +47,10 @@ import uuid
 
 import numpy as np
 
-from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of
+import dataclasses
+import re
+
+from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
 from . import BackgroundSpin, lazy_node
 
 NODE_NAME = "simulator"
@@ -52,16 +66,22 @@ PARAMETERS = [
     Param("dt", 0.0, "float", "integration step in seconds; 0 = the system's default", nonnegative),
     Param("substeps", 0, "int", "RK4 sub-steps per control step; 0 = the system's default",
           lambda v: None if v >= 0 else "must be >= 0"),
-    Param("action_limit", None, "float_list", "per-action saturation limits; unset = the system's default"),
+    Param("action_limit", None, "float_list", "per-action saturation limits; unset = the system's default "
+          "(declared with that value, so `ros2 param dump` shows and reloads it)"),
     Param("start_spread", None, "float_list", "free-run start states are drawn from goal +- start_spread; "
-          "unset = the system's default"),
+          "unset = the system's default (declared with that value)"),
     Param("seed", 0, "int", "seed of the free-run start states only (the dynamics are deterministic)"),
     Param("realtime_factor", 1.0, "float", "free-run: simulated seconds per wall second (timer period dt / "
           "factor)", lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
     Param("joint_states_rate", 50.0, "float", "lock-step: at most this many joint_states/imu messages per "
           "second (0: none); free-run publishes one per tick", nonnegative),
     Param("frame_id", "", "str", "header.frame_id of the published messages"),
+    Param("diagnostics_rate", 1.0, "float", "diagnostics (JSON) and /diagnostics (DiagnosticArray) are published "
+          "this often, and at once on a reset or a rejection", positive),
 ]
+
+#: parameters whose unset default is the system's own value (declared once the system is known)
+_SYSTEM_DEFAULTS = {"action_limit": "default_action_limit", "start_spread": "default_start_spread"}
 
 EXTRA_HELP = ("physical parameters: params.<name> (e.g. -p params.pole_mass:=0.2, or a `params:` mapping in a "
               "--params-file); `maxdt systems` lists each system's parameters.")
@@ -104,6 +124,25 @@ def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, fl
             cr * cp * cy + sr * sp * sy)
 
 
+def body_rates(roll: float, pitch: float, roll_rate: float, pitch_rate: float,
+               yaw_rate: float) -> tuple[float, float, float]:
+    """Body angular velocity (p, q, r) from ZYX Euler angles and their rates.
+
+    sensor_msgs/Imu.angular_velocity is the body rate, not the Euler-angle rates the quadrotor's
+    state holds; they differ away from level attitude. ``omega_body = W(roll, pitch) @ (roll_rate,
+    pitch_rate, yaw_rate)`` with the ZYX kinematic matrix (yaw does not enter)."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    return (roll_rate - sp * yaw_rate,
+            cr * pitch_rate + sr * cp * yaw_rate,
+            -sr * pitch_rate + cr * cp * yaw_rate)
+
+
+def wrap_angles(x):
+    """Angles to [-pi, pi) (elementwise)."""
+    return (np.asarray(x) + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def _make_node_class():
     from rclpy.node import Node
     from std_msgs.msg import Float64MultiArray, String
@@ -121,20 +160,32 @@ def _make_node_class():
     class SimulatorNode(Node):
         def __init__(self, **kwargs) -> None:
             super().__init__(NODE_NAME, **kwargs)
-            p = declare_and_read(self, PARAMETERS)
+            p = declare_and_read(self, PARAMETERS[:1])
             if p["system"] not in system_names():
                 raise ParameterError(f"parameter 'system' = {p['system']!r}: unknown system; known: "
                                      f"{', '.join(system_names())}")
+            from ...core.systems import SYSTEMS
+
+            cls = SYSTEMS[p["system"]]
+            # the system-dependent defaults are declared with the system's values (not unset), so a
+            # `ros2 param dump` holds numbers that load back with --params-file
+            specs = [dataclasses.replace(spec, default=[float(x) for x in getattr(cls, _SYSTEM_DEFAULTS[spec.name])])
+                     if spec.name in _SYSTEM_DEFAULTS else spec for spec in PARAMETERS[1:]]
+            p.update(declare_and_read(self, specs))
             overrides = self._physical_parameters(p["system"])
             try:
                 self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
             except ValueError as exc:
+                m = re.search(r"parameter '(\w+)'", str(exc))
+                if m:
+                    raise ParameterError(f"parameter 'params.{m.group(1)}': {exc}") from None
                 raise ParameterError(f"invalid system parameters: {exc}") from None
             self.p = p
             self.mode = p["mode"]
             sys_ = self.system
             self._m, self._k = sys_.state_dim, sys_.action_dim
             self._names = list(sys_.state_names)
+            self._angles = list(getattr(sys_, "angle_indices", ()))
             rng = np.random.default_rng(p["seed"])
             self._states = sys_.sample_start(rng, p["batch_size"])
             self._episode = 0
@@ -152,6 +203,11 @@ def _make_node_class():
             self._state_pub = self.create_publisher(StateBatch, "state", qos.STATE)
             self._desc_pub = self.create_publisher(String, "description", qos.LATCHED)
             self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            self._diag_array_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+            self._diag_lock = threading.Lock()
+            self._last_reject_time = -math.inf
             self._sensor_pub, self._sensor_msg = self._make_sensor_publisher()
             self._reset_srv = self.create_service(Reset, "reset", self._on_reset, callback_group=hot)
             if self.mode == "lockstep":
@@ -172,6 +228,8 @@ def _make_node_class():
             self._desc_pub.publish(String(data=json.dumps({**describe(sys_, self.mode, p["batch_size"]),
                                                            "instance": self.instance})))
             self._publish_diagnostics()
+            # steady diagnostics (a reset or a rejection also publishes at once): never stale
+            self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
             self._spin = None  # the executor thread of run()
             self.get_logger().info(
                 f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
@@ -235,8 +293,8 @@ def _make_node_class():
             if self.system.name == "quadrotor":
                 x, y, z, w = _quaternion(float(s[0]), float(s[1]), float(s[2]))
                 msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = x, y, z, w
-                msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = (float(s[3]), float(s[4]),
-                                                                                          float(s[5]))
+                msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = body_rates(
+                    float(s[0]), float(s[1]), float(s[3]), float(s[4]), float(s[5]))
             else:
                 msg.position = [float(s[i]) for i in self._joint_pos]
                 msg.velocity = [float(s[j]) if j >= 0 else 0.0 for j in self._joint_vel]
@@ -263,9 +321,28 @@ def _make_node_class():
             }
 
         def _publish_diagnostics(self) -> None:
-            self._diag_pub.publish(String(data=json.dumps(self.diagnostics())))
+            """The ``diagnostics`` JSON and one DiagnosticStatus on ``/diagnostics`` (level WARN
+            for 5 s after a rejection, else OK; every counter as a KeyValue)."""
+            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+            with self._diag_lock:
+                d = self.diagnostics()
+                self._diag_pub.publish(String(data=json.dumps(d)))
+                st = DiagnosticStatus()
+                st.name = f"maxdt_ros simulator: {d['node']}"
+                st.hardware_id = self.system.name
+                recent = time.monotonic() - self._last_reject_time < 5.0
+                st.level = DiagnosticStatus.WARN if recent else DiagnosticStatus.OK
+                st.message = (self._last_error if recent else
+                              f"{d['mode']}, episode {d['episode_id']} step {d['step']}, n {d['n']}")
+                st.values = [KeyValue(key=k, value=str(v)) for k, v in d.items() if k != "node"]
+                arr = DiagnosticArray()
+                arr.header.stamp = self.get_clock().now().to_msg()
+                arr.status = [st]
+                self._diag_array_pub.publish(arr)
 
         def _reject(self, what: str, reason: str) -> None:
+            self._last_reject_time = time.monotonic()
             self.counters["rejected_commands" if what == "command" else "rejected_resets"] += 1
             self._last_error = f"{what} rejected: {reason}"
             self.get_logger().error(f"{self._last_error} (rejected so far: {self.counters['rejected_commands']} "
@@ -292,6 +369,7 @@ def _make_node_class():
                 self._last_actions = np.zeros((states.shape[0], self._k))
                 self.counters["resets"] += 1
                 self._publish_state()
+                self._publish_diagnostics()  # on change: the new episode and n at once
                 response.success = True
                 response.message = ""
                 response.state = self._last_state_msg
@@ -325,7 +403,7 @@ def _make_node_class():
             a = np.frombuffer(msg.actions, dtype=np.float64).reshape(n, self._k)
             if not np.isfinite(a).all():
                 bad = np.argwhere(~np.isfinite(a))[0]
-                return self._reject("command", f"non-finite action {a[tuple(bad)]!r} at env {bad[0]}, "
+                return self._reject("command", f"non-finite action {float(a[tuple(bad)])!r} at env {bad[0]}, "
                                                f"action {bad[1]}")
             try:
                 states = self.system.step(self._states, a)
@@ -393,6 +471,8 @@ def _make_node_class():
                     self._last_error = f"step failed: {exc}"
                     self.get_logger().error(self._last_error, throttle_duration_sec=1.0)
                     return
+                if self._angles:
+                    self._states[:, self._angles] = wrap_angles(self._states[:, self._angles])
                 self._step += 1
                 self.counters["steps"] += 1
                 self._publish_state()

@@ -1,0 +1,61 @@
+"""The README's "Running the nodes" works as written: its command lines, read from README.md
+itself, start the hand-started sm_to_sm graph, and the target and baseline learners finish."""
+
+from __future__ import annotations
+
+import json
+import re
+import shlex
+import sys
+from pathlib import Path
+
+from ros_util import graph  # noqa: F401  (fixture)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def readme_node_commands(section: str = "### Running the nodes") -> list[list[str]]:
+    """The ``ros2 run maxdt_ros ...`` lines of the first code block of ``section``."""
+    text = (REPO / "README.md").read_text()
+    body = text[text.index(section):]
+    block = re.search(r"```[^\n]*\n(.*?)```", body, re.S).group(1)
+    return [shlex.split(line) for line in block.splitlines() if line.startswith("ros2 run maxdt_ros ")]
+
+
+def as_module_command(argv: list[str]) -> list[str]:
+    """``ros2 run maxdt_ros EXE ARGS`` -> ``python -m maxdt_ros.ros.nodes.EXE ARGS`` (the wheels
+    have no ros2cli), with the repository's config/ paths made absolute."""
+    assert argv[:3] == ["ros2", "run", "maxdt_ros"], argv
+    args = [str(REPO / a) if a.startswith("config/") else a for a in argv[4:]]
+    return [sys.executable, "-m", f"maxdt_ros.ros.nodes.{argv[3]}", *args]
+
+
+def test_readme_lists_the_whole_graph():
+    cmds = readme_node_commands()
+    namespaces = [c[c.index("-r") + 1] for c in cmds]
+    assert namespaces == ["__ns:=/source_sim", "__ns:=/target_sim", "__ns:=/baseline_sim", "__ns:=/alignment",
+                          "__ns:=/source", "__ns:=/target", "__ns:=/baseline"]
+    for c in cmds:  # every params file it names exists
+        f = c[c.index("--params-file") + 1]
+        assert (REPO / f).is_file(), f
+
+
+def test_readme_hand_started_graph_finishes(graph, tmp_path):
+    g = graph
+    procs = {}
+    for argv in readme_node_commands():
+        ns = argv[argv.index("-r") + 1].split(":=")[1]
+        procs[ns] = g.run_command(as_module_command(argv), label=f"{argv[3]}{ns.replace('/', '_')}", cwd=tmp_path)
+    learners = [procs["/target"], procs["/baseline"]]
+    g.wait_until(lambda: all(not p.alive() for p in learners), 180, "the target and baseline learners to finish",
+                 procs=[p for p in g.procs if p not in learners])
+    for p in learners:
+        assert p.returncode == 0, p.log_text()
+    # one results file per learner and run, under the directory the learner was started in
+    for role in ("target", "baseline"):
+        files = sorted((tmp_path / "maxdt_results").glob(f"{role}-*.json"))
+        assert len(files) == 1, files
+        res = json.loads(files[0].read_text())
+        assert res["status"] == "done" and res["role"] == role and res["scenario"] == "sm_to_sm"
+    align_log = procs["/alignment"].log_text()
+    assert "published chi_S #1" in align_log
