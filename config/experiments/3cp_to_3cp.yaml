@@ -25,7 +25,8 @@ transfer:
   init_repeats: 3
   sigma: 3.0
   random_scale: 1.0
-  init: {iterations: 20, rollouts: 30, step_size: 0.3}
+  # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
+  init: {iterations: 10, rollouts: 30, step_size: 0.3}
   improve: {iterations: 30, rollouts: 30, step_size: 0.3}
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 10
@@ -33,5 +34,5 @@ quick:
   seeds: 2
   source: {horizon: 100}
   target: {horizon: 100}
-  transfer: {n_source: 4, n_target: 2, m: 6, init_repeats: 2, init: {iterations: 4}, improve: {iterations: 4, rollouts: 12}}
+  transfer: {n_source: 4, n_target: 2, m: 6, init_repeats: 2, init: {iterations: 2}, improve: {iterations: 4, rollouts: 12}}
   evaluation: {starts: 20}

@@ -24,13 +24,31 @@ transfer:
   init_repeats: 3
   sigma: 3.0
   random_scale: 1.0
-  init: {iterations: 20, rollouts: 30, step_size: 0.3}
+  # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
+  init: {iterations: 10, rollouts: 30, step_size: 0.3}
   improve: {iterations: 30, rollouts: 30, step_size: 0.3}
+# The reference mapping (Taylor, Stone & Liu 2007's hand-coded inter-task mapping), chosen once by
+# reasoning about the two systems, not on results.
+oracle:
+  pairs:
+    - [x, x, spread]
+    - [x_dot, x_dot, spread]
+    - [theta, theta1, spread]
+    - [theta, theta2, spread]
+    - [theta, theta3, spread]
+    - [theta_dot, theta1_dot, spread]
+    - [theta_dot, theta2_dot, spread]
+    - [theta_dot, theta3_dot, spread]
+  reasons:
+    cart: both carts are the same kind of body pushed by the same kind of force
+    links: balancing an upright chain is, to first order, balancing one pole with its links in line,
+      so every link angle (absolute, from vertical) follows the single pole's angle, every link rate its rate
+    scale: the ratio of the two coordinates' start spreads ("spread") maps the source start box onto the target's
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 10
 quick:
   seeds: 2
   source_policy: {pg: {iterations: 15}}
   target: {horizon: 100}
-  transfer: {n_source: 4, n_target: 2, m: 6, init_repeats: 2, init: {iterations: 4}, improve: {iterations: 4, rollouts: 12}}
+  transfer: {n_source: 4, n_target: 2, m: 6, init_repeats: 2, init: {iterations: 2}, improve: {iterations: 4, rollouts: 12}}
   evaluation: {starts: 20}

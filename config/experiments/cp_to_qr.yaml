@@ -23,12 +23,27 @@ transfer:
   init_repeats: 3
   sigma: 0.3
   random_scale: 0.5
-  init: {iterations: 30, rollouts: 60, step_size: 0.3}
+  # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
+  init: {iterations: 10, rollouts: 60, step_size: 0.3}
   improve: {iterations: 40, rollouts: 50, step_size: 0.3}
+# The reference mapping (Taylor, Stone & Liu 2007's hand-coded inter-task mapping), chosen once by
+# reasoning about the two systems, not on results. Target coordinates no pair names map to 0 (the goal).
+oracle:
+  pairs:
+    - [theta, roll, spread]
+    - [theta_dot, roll_rate, spread]
+    - [theta, pitch, spread]
+    - [theta_dot, pitch_rate, spread]
+  reasons:
+    tilt: roll and pitch are the quadrotor's tilts, each driven back to level by a control torque as the
+      pole's angle is by the cart force; their rates follow the pole's rate
+    yaw: the cart-pole has no heading-like coordinate; yaw and its rate track the goal (0)
+    cart: the cart position and velocity have no attitude counterpart and are not mapped
+    scale: the ratio of the two coordinates' start spreads ("spread") maps the source start box onto the target's
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:
   seeds: 2
   source_policy: {pg: {iterations: 15}}
-  transfer: {n_source: 8, n_target: 4, m: 10, init: {iterations: 10}, improve: {iterations: 8, rollouts: 20}}
+  transfer: {n_source: 8, n_target: 4, m: 10, init: {iterations: 3}, improve: {iterations: 8, rollouts: 20}}
   evaluation: {starts: 30}

@@ -26,12 +26,13 @@ transfer:
   init_repeats: 3
   sigma: 0.3
   random_scale: 0.5
-  init: {iterations: 30, rollouts: 60, step_size: 0.3}
+  # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
+  init: {iterations: 10, rollouts: 60, step_size: 0.3}
   improve: {iterations: 40, rollouts: 50, step_size: 0.3}
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:
   seeds: 2
   source_policy: {pg: {iterations: 12}}
-  transfer: {n_source: 8, n_target: 4, m: 10, init: {iterations: 10}, improve: {iterations: 8, rollouts: 20}}
+  transfer: {n_source: 8, n_target: 4, m: 10, init: {iterations: 3}, improve: {iterations: 8, rollouts: 20}}
   evaluation: {starts: 30}

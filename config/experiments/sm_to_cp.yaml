@@ -22,12 +22,25 @@ transfer:
   init_repeats: 3
   sigma: 3.0
   random_scale: 1.0
-  init: {iterations: 30, rollouts: 60, step_size: 0.3}
+  # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
+  init: {iterations: 10, rollouts: 60, step_size: 0.3}
   improve: {iterations: 40, rollouts: 50, step_size: 0.3}
+# The reference mapping (Taylor, Stone & Liu 2007's hand-coded inter-task mapping), chosen once by
+# reasoning about the two systems, not on results. Target coordinates no pair names map to 0 (the goal).
+oracle:
+  pairs:
+    - [x, theta, spread]
+    - [x_dot, theta_dot, spread]
+  reasons:
+    x: the mass displacement is what the source controller drives to zero; in the cart-pole the
+      coordinate that must be driven to zero first (or the pole falls) is the pole angle
+    x_dot: its rate, likewise, is the pole's angular rate
+    cart: the cart position and velocity have no source counterpart, so their reference is the goal (0)
+    scale: the ratio of the two coordinates' start spreads ("spread") maps the source start box onto the target's
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:
   seeds: 2
   source_policy: {pg: {iterations: 30}}
-  transfer: {n_source: 8, n_target: 4, m: 10, init: {iterations: 10}, improve: {iterations: 8, rollouts: 20}}
+  transfer: {n_source: 8, n_target: 4, m: 10, init: {iterations: 3}, improve: {iterations: 8, rollouts: 20}}
   evaluation: {starts: 30}

@@ -12,7 +12,9 @@ import numpy as np
 from scipy import stats
 from scipy.spatial import cKDTree
 
-__all__ = ["local_procrustes", "procrustes_measure", "t_interval", "mean_ci", "auc", "auc_ratio", "gap_closed"]
+__all__ = ["local_procrustes", "procrustes_measure", "t_interval", "mean_ci", "auc", "auc_ratio", "gap_closed",
+           "success", "log_cost_ratio", "episodes_to_threshold", "paired_ci", "realised_fraction", "scalar_distance",
+           "cross_domain_procrustes"]
 
 
 def _points(X, name: str) -> np.ndarray:
@@ -166,3 +168,84 @@ def gap_closed(j_transfer0, j_random0, j_star) -> np.ndarray:
     """``(J_tr(0) − J_rand(0)) / (J* − J_rand(0))`` per seed: 1 = transfer starts at the optimum."""
     jt, jr, js = (np.asarray(x, dtype=np.float64) for x in (j_transfer0, j_random0, j_star))
     return (jt - jr) / (js - jr)
+
+
+# ----------------------------------------------------------------------------- is the task solved
+
+def success(system, states) -> np.ndarray:
+    """Per trajectory: it never leaves the safe box and ends inside the start region.
+
+    ``states`` (n, H+1, m), deterministic rollouts of a policy. The start region is
+    ``goal ± start_spread``; the safe box ``goal ± SAFE_FACTOR · start_spread`` (see
+    :func:`maxdt_ros.core.pg.safe_box`). A policy that stabilises the target passes both.
+    """
+    from .pg import left_box
+
+    s = np.asarray(states, dtype=np.float64)
+    inside_start = np.all(np.abs(s[:, -1] - system.goal) <= np.asarray(system.start_spread) + 1e-12, axis=-1)
+    return inside_start & ~left_box(system, s)[:, -1]
+
+
+def log_cost_ratio(j, j_star) -> np.ndarray:
+    """log₁₀(J / J*) of average rewards J (negative costs): 0 is optimal, 1 is ten times the cost."""
+    j = np.asarray(j, dtype=np.float64)
+    j_star = np.asarray(j_star, dtype=np.float64)
+    if np.any(j_star >= 0):
+        raise ValueError(f"log_cost_ratio: J* must be < 0 (a cost), got {j_star}")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.log10(np.maximum(j / j_star, 1e-300))
+
+
+def episodes_to_threshold(episodes, curve, threshold) -> tuple[float, bool]:
+    """The first target-episode count at which ``curve`` reaches ``threshold`` (J ≥ threshold).
+
+    Returns (episodes, reached); a curve that never reaches it is censored at its last episode
+    count (the budget), with ``reached`` False.
+    """
+    x = np.asarray(episodes, dtype=np.float64)
+    y = np.asarray(curve, dtype=np.float64)
+    if x.shape != y.shape or x.size == 0:
+        raise ValueError(f"episodes and curve must have the same non-empty shape, got {x.shape} and {y.shape}")
+    hit = np.nonzero(y >= threshold)[0]
+    if hit.size:
+        return float(x[hit[0]]), True
+    return float(x[-1]), False
+
+
+def paired_ci(a, b) -> dict:
+    """``a − b`` paired per seed: ``{"mean", "ci95", "median", "n"}`` (NaN pairs dropped)."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    return mean_ci(d[np.isfinite(d)])
+
+
+def realised_fraction(j_map, j_control, j_oracle) -> np.ndarray:
+    """Per seed: (J_map − J_control) / (J_oracle − J_control), the fraction of the oracle's
+    advantage over the control that a mapping realises (NaN where the oracle has none)."""
+    jm, jc, jo = (np.asarray(x, dtype=np.float64) for x in (j_map, j_control, j_oracle))
+    gain = jo - jc
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(gain > 0, (jm - jc) / np.where(gain > 0, gain, 1.0), np.nan)
+
+
+def scalar_distance(chi, reference) -> float:
+    """min_c ‖c·χ − χ_ref‖_F / ‖χ_ref‖_F: 0 when χ is the reference up to scale (and sign), ≤ 1."""
+    a = np.asarray(chi, dtype=np.float64).ravel()
+    b = np.asarray(reference, dtype=np.float64).ravel()
+    nb = np.linalg.norm(b)
+    if nb == 0:
+        raise ValueError("scalar_distance: the reference is zero")
+    na2 = a @ a
+    c = (a @ b) / na2 if na2 > 0 else 0.0
+    return float(np.linalg.norm(c * a - b) / nb)
+
+
+def cross_domain_procrustes(mapping, reference, source_points) -> float:
+    """How far χ_S puts the source points from where the reference mapping puts them.
+
+    min_c ‖c·χ(X) − χ_ref(X)‖²_F / ‖χ_ref(X)‖²_F over the source points X (n, m_S), in the
+    target's coordinates: 0 when both mappings agree up to scale on the data, 1 when χ(X) is
+    orthogonal to the reference image (or zero). Unlike the within-domain Procrustes score of
+    the embedding, it sees a mapping that sends the source to the wrong target coordinates.
+    """
+    X = _points(source_points, "source_points")
+    return scalar_distance(mapping.to_target(X) - mapping.target_offset, reference.to_target(X) - reference.target_offset) ** 2

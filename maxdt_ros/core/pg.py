@@ -41,6 +41,11 @@ __all__ = [
     "PGResult",
     "policy_gradient",
     "evaluate",
+    "rollout_with_eval",
+    "safe_box",
+    "box_cost",
+    "left_box",
+    "SAFE_FACTOR",
 ]
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -72,14 +77,50 @@ class Rollouts:
         return self.actions.shape[1]
 
 
+#: the safe box is goal ± SAFE_FACTOR · start_spread (per coordinate)
+SAFE_FACTOR = 10.0
+
+
+def safe_box(system) -> np.ndarray:
+    """Half-widths of the task's safe box around the goal: ``SAFE_FACTOR · start_spread``."""
+    return SAFE_FACTOR * np.asarray(system.start_spread, dtype=np.float64)
+
+
+def box_cost(system) -> float:
+    """The largest per-step cost inside the safe box: worst corner of ``eᵀQe`` plus ``aᵀRa`` at the limits."""
+    w = safe_box(system)
+    m = len(w)
+    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * m, indexing="ij")).reshape(m, -1).T
+    e = signs * w
+    state = float(np.einsum("ni,ij,nj->n", e, system.Q, e).max())
+    a = system.action_limit
+    return state + float(np.abs(a) @ np.abs(system.R) @ np.abs(a))
+
+
+def left_box(system, states: np.ndarray) -> np.ndarray:
+    """(n, H+1) bool: from the first state outside the safe box on (absorbing), per trajectory."""
+    w = safe_box(system)
+    out = np.any(np.abs(np.asarray(states) - system.goal) > w, axis=-1)
+    return np.logical_or.accumulate(out, axis=1)
+
+
 def task_reward(env: BatchedEnv) -> RewardFn:
-    """The task's quadratic reward ``r_t = r(s_t, a_t)`` for t = 0..H-1, vectorised."""
+    """The task's reward ``r_t = r(s_t, a_t)`` for t = 0..H-1, vectorised, bounded by the safe box.
+
+    A trajectory that leaves the safe box (:func:`safe_box`) pays :func:`box_cost` for that step
+    and every later one, so a failing policy's cost does not depend on how it fails (a spinning
+    and a hanging pole cost the same). Inside the box it is the quadratic ``-(s-g)ᵀQ(s-g) - aᵀRa``,
+    so the LQR optimum, which never leaves the box, is unchanged.
+    """
     system = env.system
+    cost = box_cost(system)
 
     def fn(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         n, h, k = actions.shape
         s = states[:, :-1].reshape(n * h, -1)
-        return system.reward(s, actions.reshape(n * h, k)).reshape(n, h)
+        r = system.reward(s, actions.reshape(n * h, k)).reshape(n, h)
+        out = left_box(system, states[:, :h])
+        return np.where(out, -cost, r)
 
     return fn
 
@@ -120,20 +161,57 @@ def rollout(
                 rng.bit_generator.state = saved
 
 
-def _rollout_once(env, policy, initial_states, horizon, rng, reward_fn) -> Rollouts:
+def _rollout_once(env, policy, initial_states, horizon, rng, reward_fn, deterministic_tail=None) -> Rollouts:
     s = env.reset(initial_states)
     n, m = s.shape
     k = policy.action_dim
     states = np.empty((n, horizon + 1, m))
     actions = np.empty((n, horizon, k))
     states[:, 0] = s
+    # rows [0, split) act with noise, rows [split, n) deterministically (the evaluation riding along)
+    split = n if deterministic_tail is None else n - deterministic_tail
     for t in range(horizon):
-        a = policy.mean(s) if rng is None else policy.sample(s, rng)
+        if rng is None:
+            a = policy.mean(s)
+        elif split == n:
+            a = policy.sample(s, rng)
+        else:
+            a = np.concatenate([policy.sample(s[:split], rng), policy.mean(s[split:])], axis=0)
         actions[:, t] = a
         s = env.step(a)
         states[:, t + 1] = s
     rewards = (reward_fn or task_reward(env))(states, actions)
     return Rollouts(states, actions, rewards)
+
+
+def rollout_with_eval(env, policy, starts, eval_starts, horizon, rng, reward_fn=None, eval_reward_fn=None):
+    """One batched rollout of the stochastic ``starts`` rows and the deterministic ``eval_starts``.
+
+    Returns (training rollouts, evaluation return). The noise drawn and every state are those of
+    two separate :func:`rollout` calls (dynamics are row-wise), in one pass over the environment.
+    """
+    starts = np.asarray(starts, dtype=np.float64)
+    eval_starts = np.asarray(eval_starts, dtype=np.float64)
+    n = starts.shape[0]
+    horizon = int(env.system.horizon if horizon is None else horizon)
+    recover = getattr(env, "recover", None)
+    saved = rng.bit_generator.state if recover is not None else None
+    attempt = 0
+    while True:
+        try:
+            both = _rollout_once(env, policy, np.concatenate([starts, eval_starts]), horizon, rng,
+                                 lambda st, ac: np.zeros(ac.shape[:2]), deterministic_tail=eval_starts.shape[0])
+            break
+        except EnvUnavailable as exc:
+            attempt += 1
+            if recover is None or not recover(exc, attempt):
+                raise
+            rng.bit_generator.state = saved
+    tr_s, tr_a = both.states[:n], both.actions[:n]
+    ev_s, ev_a = both.states[n:], both.actions[n:]
+    train = Rollouts(tr_s, tr_a, (reward_fn or task_reward(env))(tr_s, tr_a))
+    j = float((eval_reward_fn or task_reward(env))(ev_s, ev_a).mean(axis=1).mean())
+    return train, j
 
 
 def episodic_scores(policy: LinearGaussianPolicy, ro: Rollouts) -> np.ndarray:
@@ -316,11 +394,16 @@ def policy_gradient(
     for it in range(start, config.iterations + 1):
         current = result.policy
         result.thetas.append(current.theta.copy())
-        if eval_starts is not None:
-            result.eval_returns.append(evaluate(env, current, eval_starts, config.horizon, eval_reward_fn))
         if it == config.iterations:
+            if eval_starts is not None:
+                result.eval_returns.append(evaluate(env, current, eval_starts, config.horizon, eval_reward_fn))
             break
-        ro = rollout(env, current, starts_fn(rng), config.horizon, rng, reward_fn)
+        if eval_starts is not None:
+            ro, j = rollout_with_eval(env, current, starts_fn(rng), eval_starts, config.horizon, rng, reward_fn,
+                                      eval_reward_fn)
+            result.eval_returns.append(j)
+        else:
+            ro = rollout(env, current, starts_fn(rng), config.horizon, rng, reward_fn)
         R = ro.returns
         result.mean_returns.append(float(R.mean()))
         result.std_returns.append(float(R.std()))

@@ -39,7 +39,19 @@ __all__ = [
     "initialise_target",
     "run_maxdt",
     "null_mapping",
+    "initial_policy",
+    "ideal_reflection",
+    "reference_mapping",
+    "DEFAULT_CURRICULA",
 ]
+
+#: the horizon curriculum each target system needs in line 8 (that of π*_S on the system)
+DEFAULT_CURRICULA = {
+    "mass_spring_damper": (),
+    "cart_pole": (10, 20, 40, 80, 150),
+    "quadrotor": (10, 20, 40, 80, 150),
+    "three_link_cart_pole": (10, 20, 40, 80, 150, 300),
+}
 
 #: named random streams, in a fixed order (adding one at the end keeps the others' numbers)
 STREAMS = ("random_init", "source_traces", "target_traces", "start_states", "init", "improve", "baseline")
@@ -82,8 +94,13 @@ class TransferConfig:
     init : PGConfig
         Policy gradient on Eq. 8 (line 8); ``init.rollouts`` is ignored (m · init_repeats).
     init_horizons : tuple of int
-        Optional horizon curriculum for line 8 (each stage runs ``init.iterations``); empty:
-        the target horizon only.
+        Horizon curriculum for line 8 (each stage runs ``init.iterations``); empty: the target
+        horizon only. An unstable target needs one, as π*_S does (:data:`DEFAULT_CURRICULA`,
+        which the suite uses when a scenario names none): from a random θ over the full
+        horizon, tracking even the target's own optimal trajectories does not stabilise a pole.
+    init_start : {"random", "zero"}
+        Where line 8 starts: the paper's random θ (default; the same θ for every row of a seed)
+        or θ = 0.
     improve : PGConfig
         Policy gradient on the target reward (lines 9-11); ``improve.rollouts`` is z_T.
     sigma : float
@@ -117,8 +134,11 @@ class TransferConfig:
     init_sigma: float | None = None
     random_scale: float = 1.0
     aligner: dict = field(default_factory=lambda: {"name": "uma"})
+    init_start: str = "random"
 
     def __post_init__(self) -> None:
+        if self.init_start not in ("random", "zero"):
+            raise ValueError(f"init_start: expected 'random' or 'zero', got {self.init_start!r}")
         if isinstance(self.aligner, str):
             self.aligner = {"name": self.aligner}
         if not isinstance(self.aligner, dict) or not isinstance(self.aligner.get("name"), str):
@@ -273,6 +293,7 @@ def initialise_target(target_env: BatchedEnv, source_env: BatchedEnv, source_pol
                       callback: Callable[[int, PGResult], None] | None = None, *,
                       resume: dict | None = None,
                       checkpoint: Callable[[dict], None] | None = None,
+                      reflected: np.ndarray | None = None,
                       ) -> tuple[LinearGaussianPolicy, PGResult, np.ndarray]:
     """Lines 3-8: θ_T⁽⁰⁾ by policy gradient on the tracking objective (Eq. 8).
 
@@ -283,10 +304,14 @@ def initialise_target(target_env: BatchedEnv, source_env: BatchedEnv, source_pol
     (the horizon stage, the finished stages' and the current stage's :meth:`PGResult.checkpoint`);
     ``resume=state`` continues from it (``rng`` in the state it had at that call), giving the
     uninterrupted run's result. The reflection (lines 4-6, deterministic) is computed again.
+
+    ``reflected`` (m, H+1, m_T), if given, replaces the reflection (lines 4-6): e.g.
+    :func:`ideal_reflection`, the target's own optimal trajectories (``mapping`` is then unused).
     """
     tsys = target_env.system
     start_states = tsys.check_states(start_states)
-    _, reflected = reflect(mapping, source_env, source_policy, start_states, tsys.horizon)
+    if reflected is None:
+        _, reflected = reflect(mapping, source_env, source_policy, start_states, tsys.horizon)
     if not np.all(np.isfinite(reflected)):
         raise ValueError("the reflected trajectories are not finite: the mapping sends source states out of range")
     starts = np.repeat(start_states, cfg.init_repeats, axis=0)
@@ -330,13 +355,15 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
               cfg: TransferConfig, seed: int, *, eval_starts: np.ndarray | None = None,
               improve: bool = True, mapping: InterStateMapping | None = None,
               source_states: np.ndarray | None = None, target_states: np.ndarray | None = None,
+              reflected: np.ndarray | None = None,
               progress: Callable[[str, int, PGResult], None] | None = None) -> TransferResult:
     """Algorithm 1 in-process: χ_S, θ_T⁽⁰⁾ and (with ``improve``) PG on the target from θ_T⁽⁰⁾.
 
     ``mapping`` skips lines 1-2 (e.g. a mapping learned from recorded bags). ``source_states`` /
     ``target_states`` ((n, H+1, m) arrays, :class:`~maxdt_ros.core.align.Traces` or
     :class:`Rollouts`, e.g. read from a bag) replace the sampled alignment traces of line 1; the
-    random streams are drawn the same either way.
+    random streams are drawn the same either way. ``reflected`` replaces lines 4-6 (the ideal
+    row: :func:`ideal_reflection`; ``mapping`` should then be given too and is only recorded).
     """
     ssys, tsys = source_env.system, target_env.system
     if source_policy.action_dim != ssys.action_dim or not source_policy.state_dim_ok(ssys.state_dim):
@@ -360,8 +387,11 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
     starts = tsys.sample_start(rngs["start_states"], cfg.m)
     t2 = time.perf_counter()
     cb = (lambda it, res: progress("init", it, res)) if progress else None
-    theta0, init_hist, reflected = initialise_target(target_env, source_env, source_policy, mapping, random_policy,
-                                                     cfg, rngs["init"], starts, cb)
+    if reflected is not None:
+        reflected = reflected(starts) if callable(reflected) else reflected
+    theta0, init_hist, reflected = initialise_target(target_env, source_env, source_policy, mapping,
+                                                     initial_policy(cfg, tsys, random_policy),
+                                                     cfg, rngs["init"], starts, cb, reflected=reflected)
     timings["init"] = time.perf_counter() - t2
     improved = None
     if improve:
@@ -373,6 +403,81 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
     timings["total"] = time.perf_counter() - t0
     return TransferResult(mapping=mapping, random_policy=random_policy, initial_policy=theta0, init=init_hist,
                           improve=improved, start_states=starts, reflected=reflected, timings=timings)
+
+
+def initial_policy(cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy) -> LinearGaussianPolicy:
+    """Where line 8 starts (``cfg.init_start``): the seed's random θ or θ = 0."""
+    if cfg.init_start == "zero":
+        return LinearGaussianPolicy.zeros(target_system.state_dim, target_system.action_dim, cfg.sigma,
+                                          random_policy.features)
+    return random_policy
+
+
+def ideal_reflection(target_env: BatchedEnv, sigma) -> Callable[[np.ndarray], np.ndarray]:
+    """The ideal row's "reflection": the target's own LQR trajectories from the given starts.
+
+    No mapping can reflect better; Algorithm 1 with these in place of lines 4-6 bounds what any
+    χ_S can give.
+    """
+    from .lqr import lqr_policy
+
+    star = lqr_policy(target_env.system, sigma)
+
+    def fn(starts: np.ndarray) -> np.ndarray:
+        return rollout(target_env, star, starts, None, None).states
+
+    return fn
+
+
+def reference_mapping(spec, source_system: System, target_system: System, *, name: str = "oracle") -> InterStateMapping:
+    """A hand-made inter-state mapping (the classic hand-coded inter-task mapping).
+
+    ``spec``: ``"identity"`` (same coordinates; the dims must match), or a mapping with ``pairs``:
+    a list of ``[source_coordinate, target_coordinate, scale]`` (names or indices; ``scale`` a
+    number or ``"spread"``, the ratio of the two coordinates' start spreads, which maps the source
+    start box onto the target's). Target coordinates named by no pair get 0. χ_S⁺ = pinv χ_S.
+    """
+    ms, mt = source_system.state_dim, target_system.state_dim
+    if spec == "identity":
+        if ms != mt:
+            raise ValueError(f"{name}: 'identity' needs equal state dims, got {ms} and {mt}")
+        chi = np.eye(mt)
+        pairs = [[i, i, 1.0] for i in range(mt)]
+    else:
+        if not isinstance(spec, dict) or not isinstance(spec.get("pairs"), list) or not spec["pairs"]:
+            raise ValueError(f"{name}: expected 'identity' or a mapping with a non-empty 'pairs' list, got {spec!r}")
+        chi = np.zeros((mt, ms))
+        pairs = []
+        for entry in spec["pairs"]:
+            if not isinstance(entry, (list, tuple)) or len(entry) != 3:
+                raise ValueError(f"{name}: each pair is [source_coordinate, target_coordinate, scale], got {entry!r}")
+            i = _coordinate(entry[0], source_system, name)
+            j = _coordinate(entry[1], target_system, name)
+            c = entry[2]
+            if c == "spread":
+                c = float(target_system.start_spread[j] / source_system.start_spread[i])
+            try:
+                c = float(c)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: scale must be a number or 'spread', got {entry[2]!r}") from None
+            chi[j, i] += c
+            pairs.append([i, j, c])
+    pinv = np.linalg.pinv(chi)
+    d = min(ms, mt)
+    u, _, vt = np.linalg.svd(chi)
+    return InterStateMapping(chi, pinv, vt.T[:, :d], u[:, :d], metadata={
+        "kind": "reference", "aligner": name, "aligner_params": {"pairs": pairs},
+        "source_domain": source_system.name, "target_domain": target_system.name, "procrustes": float("nan")})
+
+
+def _coordinate(c, system: System, name: str) -> int:
+    if isinstance(c, str):
+        if c not in system.state_names:
+            raise ValueError(f"{name}: {system.name} has no state {c!r}; states: {list(system.state_names)}")
+        return system.state_names.index(c)
+    if not isinstance(c, (int, np.integer)) or not 0 <= c < system.state_dim:
+        raise ValueError(f"{name}: coordinate {c!r} out of range for {system.name} ({system.state_dim} states)")
+    return int(c)
 
 
 def null_mapping(source_dim: int, target_dim: int) -> InterStateMapping:

@@ -65,35 +65,53 @@ def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, fl
     return None if path is None else Path(path)
 
 
-LABELS = {"transfer": "MAXDT-PG (transfer)", "goal_tracking": "control: Alg. 1 with χ_S = 0",
-          "baseline_random": "PG from random θ", "baseline_zero": "PG from θ = 0"}
+LABELS = {"random": "PG from random θ", "zero": "PG from θ = 0", "budget_matched": "PG, budget-matched",
+          "control": "control: Alg. 1 with χ_S = 0", "oracle": "oracle mapping", "ideal": "ideal (target's own optimum)"}
+STYLES = {"random": ":", "zero": ":", "budget_matched": "-.", "control": "--", "oracle": "-", "ideal": "-"}
 
 
-def plot_suite(out, scenarios, runs: dict) -> list[Path]:
+def _label(row: str, default_aligner: str | None) -> str:
+    if row in LABELS:
+        return LABELS[row]
+    return f"MAXDT-PG ({row})" + (" [default]" if row == default_aligner else "")
+
+
+def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) -> list[Path]:
     """``same_domain.png`` (paper Fig. 3) and ``cross_domain.png`` (Fig. 4a-c): one panel per scenario.
 
-    ``scenarios``: objects with ``name`` and ``kind``; ``runs[name]``: per-seed dicts holding the
-    curves named in :data:`LABELS` and ``j_star``.
+    Each row's curve is log₁₀(J / J*) (0 = optimal) against the target episodes it has spent
+    (alignment traces and line 8 included), mean over seeds with a 95 % band. ``runs[name]``:
+    per-seed dicts with ``rows`` (``episodes``, ``curve``) and ``j_star``.
     """
+    from ..core.metrics import log_cost_ratio
+
     plt = _pyplot()
     written = []
     for kind, fname in (("same_domain", "same_domain.png"), ("cross_domain", "cross_domain.png")):
         group = [sc for sc in scenarios if sc.kind == kind and runs.get(sc.name)]
         if not group:
             continue
-        fig, axes = plt.subplots(1, len(group), figsize=(4.0 * len(group), 3.9), dpi=100, squeeze=False)
+        fig, axes = plt.subplots(1, len(group), figsize=(4.2 * len(group), 4.0), dpi=100, squeeze=False)
+        handles = {}
         for ax, sc in zip(axes[0], group):
             rs = runs[sc.name]
-            curves = {LABELS[m]: np.array([r[m] for r in rs]) for m in LABELS if m in rs[0]}
-            j_star = float(np.mean([r["j_star"] for r in rs]))
-            plot_curves(None, curves, title=f"{sc.name} ({len(rs)} seeds)", reference=("LQR optimum", j_star),
-                        symlog=True, ax=ax, ylabel="average reward (symlog)")
+            for row in rs[0]["rows"]:
+                x = np.asarray(rs[0]["rows"][row]["episodes"], dtype=float)
+                y = np.array([log_cost_ratio(r["rows"][row]["curve"], r["j_star"]) for r in rs])
+                mean, ci = t_interval(y)
+                (line,) = ax.plot(x, mean, STYLES.get(row, "-"), label=_label(row, (default_aligner or {}).get(sc.name)))
+                if y.shape[0] > 1:
+                    ax.fill_between(x, mean - ci, mean + ci, color=line.get_color(), alpha=0.15, linewidth=0)
+                handles.setdefault(line.get_label(), line)
+            ax.axhline(np.log10(2.0), color="k", linewidth=0.8, linestyle=(0, (1, 3)), label="2 × optimal cost")
+            label_axes(ax, "target episodes", "log₁₀(J / J*)", f"{sc.name} ({len(rs)} seeds)")
+            ax.set_ylim(bottom=min(-0.05, ax.get_ylim()[0]))
             ax.get_legend().remove()
-        handles, labels = axes[0][0].get_legend_handles_labels()
-        labels = [lab.split(" (n=")[0] for lab in labels]
-        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
-        fig.suptitle("mean over seeds with 95% confidence bands", fontsize=9)
-        written.append(save_figure(fig, Path(out) / fname, rect=(0, 0.07, 1, 0.97)))
+        fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 4), fontsize=8,
+                   frameon=False)
+        fig.suptitle("cost ratio to the LQR optimum against target episodes spent: mean over seeds, 95 % bands",
+                     fontsize=9)
+        written.append(save_figure(fig, Path(out) / fname, rect=(0, 0.12, 1, 0.96)))
     return written
 
 
@@ -109,10 +127,13 @@ def replot(out) -> list[Path]:
     with open(out / "curves.csv", newline="") as f:
         for row in csv.DictReader(f):
             seeds = runs.setdefault(row["scenario"], {})
-            r = seeds.setdefault(int(row["seed"]), {})
-            r.setdefault(row["method"], []).append(float(row["return"]))
+            r = seeds.setdefault(int(row["seed"]), {"rows": {}})
+            rec = r["rows"].setdefault(row["row"], {"episodes": [], "curve": []})
+            rec["episodes"].append(int(row["target_episodes"]))
+            rec["curve"].append(float(row["return"]))
     scenarios, by_name = [], {}
     for name, s in res["scenarios"].items():
         scenarios.append(SimpleNamespace(name=name, kind=s["kind"]))
-        by_name[name] = [{**r, "j_star": s["j_star"]} for _, r in sorted(runs.get(name, {}).items())]
-    return plot_suite(out, scenarios, by_name)
+        j_star = {p["seed"]: p["j_star"] for p in s["per_seed"]}
+        by_name[name] = [{**r, "j_star": j_star[seed]} for seed, r in sorted(runs.get(name, {}).items())]
+    return plot_suite(out, scenarios, by_name, {n: s.get("default_aligner") for n, s in res["scenarios"].items()})

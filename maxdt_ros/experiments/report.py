@@ -9,35 +9,53 @@ __all__ = ["results_table"]
 
 
 def _pm(d: dict, fmt: str = "{:.3g}") -> str:
+    if not d or d.get("n", 0) == 0:
+        return "–"
     return f"{fmt.format(d['mean'])} ± {fmt.format(d['ci95'])}"
 
 
+def _scenario_table(name: str, s: dict) -> list[str]:
+    head = (f"\n**{name}** ({s['kind'].replace('_', '-')}, {s['source']} → {s['target']}, {s['seeds']} seeds, "
+            f"J* = {s['j_star']:.3g}, default aligner `{s['default_aligner']}`, line-8 curriculum "
+            f"{s['line8_curriculum'] or 'none'})\n")
+    lines = [head,
+             "| row | episodes at θ0 | J(θ0) | log₁₀ J/J* at θ0 | success at θ0 | final log₁₀ J/J* | final success "
+             "| episodes to 2·J* (reached) | vs control at θ0 | realised fraction (median) | χ distance to oracle |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for row, r in s["rows"].items():
+        c = s["comparisons"].get(row, {})
+        rf = c.get("realised_fraction")
+        e2 = r["episodes_to_2x"]
+        lines.append(
+            f"| {row} | {r['start_episodes']} | {_pm(r['start'])} | {_pm(r['log_cost_ratio']['start'], '{:.2f}')} | "
+            f"{_pm(r['success_rate']['start'], '{:.2f}')} | {_pm(r['log_cost_ratio']['end'], '{:.2f}')} | "
+            f"{_pm(r['success_rate']['end'], '{:.2f}')} | {e2['median']:.0f} ({e2['reached']}/{e2['n']}) | "
+            f"{_pm(c.get('vs_control'), '{:.2f}')} | "
+            f"{(f'{rf['median']:.2f}' if rf and rf.get('n') else '–')} | {_pm(r.get('distance_to_oracle'), '{:.2f}')} |")
+    return lines
+
+
 def results_table(path) -> str:
-    """One row per scenario: jumpstart ± 95% CI, AUC ratio, final transfer vs baseline, gap closed."""
+    """One table per scenario, every row: start and final cost ratios, success, episodes to 2·J*,
+    the paired comparison with the control and the realised fraction of the oracle's advantage."""
     res = json.loads(Path(path).read_text())
-    rows = [
-        "| scenario | seeds | jumpstart ± CI95 | AUC ratio | final: transfer | final: baseline | gap closed "
-        "| control (χ_S = 0): gap closed | transfer − control at 0 | failed transfers |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, s in res["scenarios"].items():
-        rows.append(
-            f"| {name} | {s['seeds']} | {_pm(s['jumpstart'])} | {s['auc_ratio']:.3g} | {_pm(s['final']['transfer'])} | "
-            f"{_pm(s['final']['baseline'])} | {_pm(s['gap_closed'])} | {_pm(s['gap_closed_goal_tracking'])} | "
-            f"{_pm(s['jumpstart_vs_goal_tracking'])} | {s.get('failed_transfers', 0)} |"
-        )
-    extra = []
+    out: list[str] = []
+    for kind in ("same_domain", "cross_domain"):
+        for name, s in res["scenarios"].items():
+            if s["kind"] == kind:
+                out += _scenario_table(name, s)
     sweep = res.get("sample_sweep")
     if sweep:
-        extra.append("\n| sweep scenario | n_S / n_T | start J_tr(0) | jumpstart | final |\n|---|---|---|---|---|")
+        out.append("\n| sweep scenario | n_S / n_T | J(θ0) | vs control at θ0 | final |\n|---|---|---|---|---|")
         for name, s in sweep.items():
             for e in s["sizes"]:
-                extra.append(f"| {name} | {e['n_source']} / {e['n_target']} | {_pm(e['start'])} | {_pm(e['jumpstart'])} | "
-                             f"{_pm(e['final'])} |")
-            extra.append(f"| {name} | Spearman ρ(start, n) = {s['spearman_start_vs_samples']:.2f} | | | |")
+                out.append(f"| {name} | {e['n_source']} / {e['n_target']} | {_pm(e['start'])} | "
+                           f"{_pm(e.get('vs_control'), '{:.2f}')} | {_pm(e['final'])} |")
+            out.append(f"| {name} | Spearman ρ(J(θ0), n) = {s['spearman_start_vs_samples']:.2f} | | | |")
     ps = res.get("procrustes_study")
     if ps:
-        extra.append(f"\nProcrustes metric vs ‖θ_tr − θ*‖/‖θ*‖ over {len(ps['pairs'])} transfer pairs: Spearman ρ = "
-                     f"{ps['spearman_rho']:.2f} (p = {ps['p_value']:.2g}; {ps.get('failed_pairs', 0)} pairs failed).")
-    extra.append(f"\nWall time: {res.get('wall_time', float('nan')):.0f} s.")
-    return "\n".join(rows + extra)
+        out.append(f"\nFig. 4d over {len(ps['pairs'])} transfer pairs: Spearman ρ(cross-domain Procrustes, "
+                   f"‖θ0 − θ*‖/‖θ*‖) = {ps['spearman_rho']:.2f} (p = {ps['p_value']:.2g}); the paper's within-domain "
+                   f"score: ρ = {ps.get('spearman_rho_within', float('nan')):.2f}; {ps.get('failed_pairs', 0)} pairs failed.")
+    out.append(f"\nWall time: {res.get('wall_time', float('nan')):.0f} s with --jobs {res.get('jobs', '?')}.")
+    return "\n".join(out)

@@ -12,7 +12,7 @@ from scipy import stats
 
 from ..core.env import InProcessEnv
 from ..core.lqr import lqr_policy
-from ..core.transfer import run_maxdt
+from ..core.transfer import rng_streams, run_maxdt, sample_traces, trace_points
 from ..core import metrics
 from .plots import _pyplot, label_axes, save_figure
 
@@ -39,8 +39,13 @@ def _sweep_job(args):
     name, quick, ns, nt, seed = args
     sc = load_scenario(name, quick=quick, overrides={"transfer": {"n_source": ns, "n_target": nt}})
     pol, _ = source_policy(sc, log=lambda *a: None)
-    r = run_seed(sc, seed, pol)
-    return name, ns, nt, seed, r["transfer"][0] - r["baseline_random"][0], r["transfer"][-1], r["transfer"][0]
+    row = sc.transfer.aligner["name"]
+    r = run_seed(sc, seed, pol, rows=["control", row])
+    tr, ctrl = r["rows"][row], r["rows"]["control"]
+    start = tr["curve"][tr["episodes"].index(tr["start_episodes"])]
+    c0 = ctrl["curve"][ctrl["episodes"].index(ctrl["start_episodes"])]
+    vs = float(metrics.log_cost_ratio(c0, r["j_star"]) - metrics.log_cost_ratio(start, r["j_star"]))
+    return name, ns, nt, seed, vs, tr["curve"][-1], start
 
 
 def sample_sweep(out, *, quick: bool, jobs: int, log, seeds: int = 5, first_seed: int = 0) -> dict:
@@ -55,7 +60,7 @@ def sample_sweep(out, *, quick: bool, jobs: int, log, seeds: int = 5, first_seed
         for ns, nt in SWEEP_SIZES:
             sel = [r for r in rows if r[0] == name and r[1] == ns and r[2] == nt]
             entries.append({"n_source": ns, "n_target": nt,
-                            "jumpstart": metrics.mean_ci([r[4] for r in sel]),
+                            "vs_control": metrics.mean_ci([r[4] for r in sel]),
                             "start": metrics.mean_ci([r[6] for r in sel]),
                             "final": metrics.mean_ci([r[5] for r in sel])})
         x = np.repeat([ns for ns, _ in SWEEP_SIZES], seeds)
@@ -66,7 +71,7 @@ def sample_sweep(out, *, quick: bool, jobs: int, log, seeds: int = 5, first_seed
     fig, axes = plt.subplots(1, len(SWEEP_SCENARIOS), figsize=(4.6 * len(SWEEP_SCENARIOS), 3.8), dpi=100, squeeze=False)
     for ax, name in zip(axes[0], SWEEP_SCENARIOS):
         xs = [e["n_source"] for e in result[name]["sizes"]]
-        for key, label in (("start", "start J_tr(0)"), ("final", "final J_tr")):
+        for key, label in (("start", "J(θ0)"), ("final", "final J")):
             m = [e[key]["mean"] for e in result[name]["sizes"]]
             c = [e[key]["ci95"] for e in result[name]["sizes"]]
             ax.errorbar(xs, m, yerr=c, marker="o", capsize=3, label=label)
@@ -82,19 +87,27 @@ def sample_sweep(out, *, quick: bool, jobs: int, log, seeds: int = 5, first_seed
 def _procrustes_job(args):
     from .suite import load_scenario, source_policy
 
+    from .suite import line8_config, oracle_mapping
+
     base, params, quick, seed = args
     sc = load_scenario(base, quick=quick, overrides={"target": {"params": params}} if params else None)
     pol, _ = source_policy(sc, log=lambda *a: None)
     ssys, tsys = sc.source.build(), sc.target.build()
     star = lqr_policy(tsys, sc.transfer.sigma)
+    cfg = line8_config(sc)
+    senv = InProcessEnv(ssys)
     try:
         with np.errstate(over="ignore", invalid="ignore"):
-            tr = run_maxdt(InProcessEnv(ssys), InProcessEnv(tsys), pol, sc.transfer, seed, improve=False)
+            tr = run_maxdt(senv, InProcessEnv(tsys), pol, cfg, seed, improve=False)
     except ValueError as exc:
         return {"base": base, "target_params": params, "seed": seed, "procrustes": float("nan"),
-                "theta_distance": float("nan"), "relative_theta_distance": float("nan"), "failure": str(exc)}
+                "procrustes_within": float("nan"), "theta_distance": float("nan"),
+                "relative_theta_distance": float("nan"), "failure": str(exc)}
+    src = sample_traces(senv, pol, cfg.n_source, rng_streams(seed)["source_traces"], cfg.source_trace_horizon)
+    cross = metrics.cross_domain_procrustes(tr.mapping, oracle_mapping(sc, ssys, tsys), trace_points(src.states))
     return {"base": base, "target_params": params, "seed": seed, "failure": None,
-            "procrustes": float(tr.mapping.metadata.get("procrustes", float("nan"))),
+            "procrustes": cross,
+            "procrustes_within": float(tr.mapping.metadata.get("procrustes", float("nan"))),
             "theta_distance": float(np.linalg.norm(tr.initial_policy.theta - star.theta)),
             "relative_theta_distance": float(np.linalg.norm(tr.initial_policy.theta - star.theta)
                                              / np.linalg.norm(star.theta))}
@@ -108,17 +121,21 @@ def procrustes_study(out, *, quick: bool, jobs: int, log, seed: int = 0) -> dict
     y = np.array([r["relative_theta_distance"] for r in rows])
     ok = np.isfinite(x) & np.isfinite(y)
     rho, p = stats.spearmanr(x[ok], y[ok]) if ok.sum() > 2 else (float("nan"), float("nan"))
+    xw = np.array([r["procrustes_within"] for r in rows])
+    okw = np.isfinite(xw) & np.isfinite(y)
+    rho_w = stats.spearmanr(xw[okw], y[okw]).statistic if okw.sum() > 2 else float("nan")
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 4.0), dpi=100)
     for base in dict.fromkeys(r["base"] for r in rows):
         sel = [i for i, r in enumerate(rows) if r["base"] == base and ok[i]]
         ax.scatter(x[sel], y[sel], label=base)
     ax.set_yscale("log")
-    label_axes(ax, "Procrustes metric of the alignment", "‖θ_tr − θ*‖ / ‖θ*‖",
+    label_axes(ax, "cross-domain Procrustes: χ_S vs the oracle on the source points", "‖θ0 − θ*‖ / ‖θ*‖",
                f"Spearman ρ = {rho:.2f} (p = {p:.2g}, {int(ok.sum())} of {len(rows)} pairs)")
     save_figure(fig, Path(out) / "procrustes.png")
     log(f"Procrustes study done in {time.perf_counter() - t0:.0f} s: ρ = {rho:.2f}")
-    return {"pairs": rows, "spearman_rho": float(rho), "p_value": float(p), "failed_pairs": int((~ok).sum())}
+    return {"pairs": rows, "spearman_rho": float(rho), "p_value": float(p), "spearman_rho_within": float(rho_w),
+            "measure": "cross_domain_procrustes", "failed_pairs": int((~ok).sum())}
 
 
 def _map(fn, tasks, jobs):

@@ -10,7 +10,7 @@ import os
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -19,10 +19,12 @@ import numpy as np
 from ..core.config import ConfigError, from_dict, load_yaml, merge
 from ..core.env import InProcessEnv
 from ..core.lqr import lqr_policy
-from ..core.pg import PGConfig, evaluate, policy_gradient
+from ..core.align import aligner_names
+from ..core.pg import PGConfig, evaluate, policy_gradient, rollout
 from ..core.policy import LinearGaussianPolicy
 from ..core.systems import System, make_system
-from ..core.transfer import TransferConfig, null_mapping, rng_streams, run_maxdt
+from ..core.transfer import (DEFAULT_CURRICULA, TransferConfig, ideal_reflection, initial_policy, null_mapping,
+                             reference_mapping, rng_streams, run_maxdt, sample_traces, trace_points)
 from ..core import metrics
 
 __all__ = [
@@ -31,8 +33,12 @@ __all__ = [
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "experiments"
-#: the learning curves of one seed
-CURVES = ("transfer", "goal_tracking", "baseline_random", "baseline_zero")
+#: rows without a mapping (PG baselines), then the reference rows; aligner rows go between
+BASELINE_ROWS = ("random", "zero", "budget_matched", "control")
+REFERENCE_ROWS = ("oracle", "ideal")
+#: every row of a table, in order, for a scenario whose only aligner is the default ``uma``
+ROWS = BASELINE_ROWS + ("uma",) + REFERENCE_ROWS
+#: rows whose θ_T⁽⁰⁾ comes from a mapping (compared with the control)
 SCENARIOS = ("sm_to_sm", "cp_to_cp", "3cp_to_3cp", "qr_to_qr", "sm_to_cp", "cp_to_3cp", "cp_to_qr")
 
 
@@ -95,8 +101,24 @@ class Scenario:
     #: for χ_S); the target bag's ``target_random`` traces replace the n_T random target traces.
     source_bag: str | None = None
     target_bag: str | None = None
+    #: the hand-made reference mapping (see :func:`~maxdt_ros.core.transfer.reference_mapping`):
+    #: "identity", or {pairs: [[source_coordinate, target_coordinate, scale], ...], reasons: {...}}
+    oracle: Any = None
+    #: extra aligner rows: name -> parameters (the default aligner, transfer.aligner, is always a row)
+    aligners: dict[str, dict] = field(default_factory=dict)
+    #: the rows to run (default: every row)
+    rows: list[str] | None = None
+
+    def row_names(self) -> list[str]:
+        """The rows of this scenario's table, in order: baselines, aligners, references."""
+        if self.rows:
+            return list(self.rows)
+        aligners = [self.transfer.aligner["name"]] + [a for a in self.aligners if a != self.transfer.aligner["name"]]
+        return list(BASELINE_ROWS) + aligners + list(REFERENCE_ROWS)
 
     def __post_init__(self) -> None:
+        if isinstance(self.oracle, dict):
+            self.oracle = {k: v for k, v in self.oracle.items() if k != "reasons"}
         if self.kind not in ("same_domain", "cross_domain"):
             raise ConfigError(f"kind: expected 'same_domain' or 'cross_domain', got {self.kind!r}")
         if self.seeds < 1:
@@ -206,7 +228,7 @@ def train_source_policy(env, spec: SourcePolicySpec, callback=None, *, rng: np.r
 def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGaussianPolicy, dict]:
     """π*_S for the scenario, trained once and cached by a hash of the source task and settings."""
     system = sc.source.build()
-    spec = {"task": asdict(sc.source), "policy": asdict(sc.source_policy), "version": 1}
+    spec = {"task": asdict(sc.source), "policy": asdict(sc.source_policy), "version": 2}  # 2: the safe-box task reward
     key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
     env = InProcessEnv(system)
     starts = system.sample_start(np.random.default_rng(sc.evaluation.seed + 1), sc.evaluation.starts)
@@ -232,63 +254,133 @@ def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGa
 
 # ----------------------------------------------------------------------------- one seed
 
-def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy) -> dict:
-    """MAXDT-PG and both baselines for one seed; returns curves and per-seed numbers."""
+def line8_config(sc: Scenario) -> TransferConfig:
+    """The scenario's transfer config with line 8's curriculum filled in (the scenario's, else the
+    one the target system needs: :data:`~maxdt_ros.core.transfer.DEFAULT_CURRICULA`)."""
+    cfg = sc.transfer
+    if cfg.init_horizons:
+        return cfg
+    h = DEFAULT_CURRICULA.get(sc.target.system, ())
+    return replace(cfg, init_horizons=tuple(x for x in h if x <= sc.target.build().horizon))
+
+
+def oracle_mapping(sc: Scenario, ssys: System, tsys: System):
+    """The scenario's hand-made reference mapping (``oracle:``; same-domain default: identity)."""
+    spec = sc.oracle if sc.oracle is not None else ("identity" if sc.kind == "same_domain" else None)
+    if spec is None:
+        raise ConfigError(f"{sc.name}: a cross-domain scenario needs an 'oracle:' mapping (pairs with reasons)")
+    return reference_mapping(spec, ssys, tsys)
+
+
+def _row_record(tenv, policy_curve, episodes0: int, z: int, eval_starts, first, last, extra=None) -> dict:
+    """One row of one seed: its curve against target episodes and the success of its first/last policy."""
+    tsys = tenv.system
+    curve = [float(v) for v in policy_curve]
+    episodes = [episodes0 + z * i for i in range(len(curve))]
+    succ = [float(metrics.success(tsys, rollout(tenv, p, eval_starts, None, None).states).mean()) for p in (first, last)]
+    return {"episodes": episodes, "curve": curve, "start_episodes": int(episodes0), "success": succ,
+            "theta0": first.theta.tolist(), **(extra or {})}
+
+
+def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence[str] | None = None) -> dict:
+    """Every row (see :data:`ROWS`) for one seed, with common random numbers between rows.
+
+    All rows of a seed share the random θ, the line-3 start states and the noise streams, so
+    their paired differences measure what differs (the mapping, the reference) and little else.
+    """
+    rows = list(rows or sc.row_names())
     ssys, tsys = sc.source.build(), sc.target.build()
     senv, tenv = InProcessEnv(ssys), InProcessEnv(tsys)
     eval_starts = tsys.sample_start(np.random.default_rng(sc.evaluation.seed), sc.evaluation.starts)
-    cfg = sc.transfer
-    t0 = time.perf_counter()
-    rngs = rng_streams(seed)
-    failure = None
-    src_states, tgt_states = _bag_traces(sc)
-    try:
-        with np.errstate(over="ignore", invalid="ignore"):
-            tr = run_maxdt(senv, tenv, pi_s, cfg, seed, eval_starts=eval_starts, source_states=src_states,
-                           target_states=tgt_states)
-        theta0, transfer_curve = tr.initial_policy, tr.improve.eval_returns
-    except ValueError as exc:
-        # A transfer that cannot produce θ_T⁽⁰⁾ (diverging reflections) is recorded as failed and
-        # learns from its random initial policy, so the seed still counts against the baseline.
-        failure = str(exc)
-        tr = None
-        theta0 = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma, rng_streams(seed)["random_init"],
-                                             cfg.random_scale)
-        transfer_curve = policy_gradient(tenv, theta0, cfg.improve, rngs["improve"], eval_starts=eval_starts).eval_returns
-    t_transfer = time.perf_counter() - t0
-    # Control: the same Algorithm 1 run (same seed, start states, noise) with χ_S = 0, i.e.
-    # tracking the goal; the gap between this and the transfer is what the mapping contributes.
-    try:
-        with np.errstate(over="ignore", invalid="ignore"):
-            ctrl = run_maxdt(senv, tenv, pi_s, cfg, seed, eval_starts=eval_starts,
-                             mapping=null_mapping(ssys.state_dim, tsys.state_dim))
-        control_curve = ctrl.improve.eval_returns
-    except ValueError:
-        control_curve = [float("nan")] * (cfg.improve.iterations + 1)
+    cfg = line8_config(sc)
+    z = cfg.improve.rollouts
+    per_iter = cfg.m * cfg.init_repeats
+    line8_episodes = per_iter * cfg.init.iterations * len(cfg.init_horizons or (tsys.horizon,))
     random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma,
                                                 rng_streams(seed)["random_init"], cfg.random_scale)
-    base_rand = policy_gradient(tenv, random_policy, cfg.improve, rngs["baseline"], eval_starts=eval_starts)
-    zero = LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma)
-    base_zero = policy_gradient(tenv, zero, cfg.improve, rng_streams(seed)["baseline"], eval_starts=eval_starts)
     star = lqr_policy(tsys, cfg.sigma)
     j_star = evaluate(tenv, star, eval_starts)
-    return {
-        "seed": seed,
-        "transfer": transfer_curve,
-        "goal_tracking": control_curve,
-        "failure": failure,
-        "baseline_random": base_rand.eval_returns,
-        "baseline_zero": base_zero.eval_returns,
-        "j_star": j_star,
-        "theta0": theta0.theta.tolist(),
-        "theta_star": star.theta.tolist(),
-        "theta_distance": float(np.linalg.norm(theta0.theta - star.theta)),
-        "procrustes": float(tr.mapping.metadata.get("procrustes", float("nan"))) if tr else float("nan"),
-        "tracking_cost_start": -tr.init.mean_returns[0] if tr and tr.init.mean_returns else float("nan"),
-        "tracking_cost_end": -tr.init.mean_returns[-1] if tr and tr.init.mean_returns else float("nan"),
-        "init_target_episodes": (len(tr.init.mean_returns) * cfg.m * cfg.init_repeats if tr else 0) + cfg.n_target,
-        "timings": {**(tr.timings if tr else {}), "transfer_total": t_transfer},
-    }
+    j_random = evaluate(tenv, random_policy, eval_starts)
+    out: dict[str, Any] = {"seed": seed, "j_star": j_star, "theta_star": star.theta.tolist(), "rows": {},
+                           "failures": {}, "line8_episodes": line8_episodes}
+    src_states, tgt_states = _bag_traces(sc)
+    for row in rows:
+        t0 = time.perf_counter()
+        rngs = rng_streams(seed)
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                out["rows"][row] = _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_policy,
+                                            j_random, line8_episodes, src_states, tgt_states)
+        except ValueError as exc:
+            # a mapping that cannot produce θ_T⁽⁰⁾ (diverging reflections) is a failed row: it keeps
+            # the random θ (so it still counts against the others) and says why
+            out["failures"][row] = str(exc)
+            res = policy_gradient(tenv, random_policy, cfg.improve, rngs["improve"], eval_starts=eval_starts)
+            out["rows"][row] = _row_record(tenv, res.eval_returns, line8_episodes, z, eval_starts, random_policy,
+                                           res.policy, {"failed": True})
+        out["rows"][row]["wall_time"] = time.perf_counter() - t0
+    return out
+
+
+def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_policy, j_random, line8_episodes,
+             src_states, tgt_states) -> dict:
+    tsys, ssys = tenv.system, senv.system
+    z = cfg.improve.rollouts
+    if row in ("random", "zero"):
+        pol = random_policy if row == "random" else LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma)
+        res = policy_gradient(tenv, pol, cfg.improve, rngs["baseline"], eval_starts=eval_starts)
+        return _row_record(tenv, res.eval_returns, 0, z, eval_starts, pol, res.policy)
+    if row == "budget_matched":
+        # PG on the task reward from the same θ, the same curriculum, start states, rollouts per
+        # iteration and noise stream as line 8: the same target episodes without any source
+        starts = np.repeat(tsys.sample_start(rngs["start_states"], cfg.m), cfg.init_repeats, axis=0)
+        pol = initial_policy(cfg, tsys, random_policy)
+        for h in cfg.init_horizons or (tsys.horizon,):
+            pg_cfg = replace(cfg.init, rollouts=len(starts), horizon=min(h, tsys.horizon))
+            pol = policy_gradient(tenv, pol, pg_cfg, rngs["init"], starts_fn=lambda g: starts).policy
+        res = policy_gradient(tenv, pol, cfg.improve, rngs["improve"], eval_starts=eval_starts)
+        rec = _row_record(tenv, res.eval_returns, line8_episodes, z, eval_starts, pol, res.policy)
+        rec["episodes"] = [0] + rec["episodes"]
+        rec["curve"] = [j_random] + rec["curve"]
+        return rec
+    kw: dict[str, Any] = {}
+    spent = line8_episodes
+    if row == "control":
+        kw["mapping"] = null_mapping(ssys.state_dim, tsys.state_dim)
+    elif row == "oracle":
+        kw["mapping"] = oracle_mapping(sc, ssys, tsys)
+    elif row == "ideal":
+        kw["mapping"] = null_mapping(ssys.state_dim, tsys.state_dim)
+        kw["reflected"] = ideal_reflection(tenv, cfg.sigma)
+    else:  # an aligner: the default one (``transfer``) or ``aligner:<name>``
+        name = _aligner_of(row, cfg)
+        run_cfg = cfg if name == cfg.aligner["name"] else replace(cfg, aligner={"name": name, **sc.aligners.get(name, {})})
+        kw.update(source_states=src_states, target_states=tgt_states)
+        spent += cfg.n_target if tgt_states is None else 0
+        cfg = run_cfg
+    tr = run_maxdt(senv, tenv, pi_s, cfg, seed, eval_starts=eval_starts, **kw)
+    rec = _row_record(tenv, tr.improve.eval_returns, spent, z, eval_starts, tr.initial_policy, tr.improve.policy,
+                      {"tracking_cost_start": -tr.init.mean_returns[0], "tracking_cost_end": -tr.init.mean_returns[-1],
+                       "timings": tr.timings})
+    rec["episodes"] = [0] + rec["episodes"]
+    rec["curve"] = [j_random] + rec["curve"]
+    if row not in ("control", "ideal"):
+        m = tr.mapping
+        ref = oracle_mapping(sc, ssys, tsys) if (sc.oracle is not None or sc.kind == "same_domain") else None
+        rec["mapping"] = {"chi_s": m.chi_s.tolist(), "aligner": m.metadata.get("aligner"),
+                          "procrustes_within": float(m.metadata.get("procrustes", float("nan")))}
+        if ref is not None:
+            src = sample_traces(senv, pi_s, cfg.n_source, rng_streams(seed)["source_traces"], cfg.source_trace_horizon)
+            rec["mapping"]["distance_to_oracle"] = metrics.scalar_distance(m.chi_s, ref.chi_s)
+            rec["mapping"]["cross_procrustes"] = metrics.cross_domain_procrustes(m, ref, trace_points(src.states))
+    return rec
+
+
+def _aligner_of(row: str, cfg: TransferConfig) -> str:
+    if row in aligner_names():
+        return row
+    raise ConfigError(f"unknown row {row!r}; rows: {', '.join(BASELINE_ROWS + REFERENCE_ROWS)}, or an aligner "
+                      f"({', '.join(aligner_names())})")
 
 
 def _bag_traces(sc: Scenario) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -311,34 +403,53 @@ def _run_seed_job(args):
 
 
 def summarise(sc: Scenario, runs: list[dict]) -> dict:
-    """Jumpstart, AUC ratio, final returns and gap closed, as means with 95% CIs over seeds."""
-    tr = np.array([r["transfer"] for r in runs])
-    br = np.array([r["baseline_random"] for r in runs])
-    bz = np.array([r["baseline_zero"] for r in runs])
-    gt = np.array([r["goal_tracking"] for r in runs])
+    """Per row: start/final J, success rate, log₁₀ cost ratio, episodes to 2·J*; per mapping row:
+    paired comparisons with the control at iteration 0. Every entry is ``{mean, ci95, median, n}``."""
     js = np.array([r["j_star"] for r in runs])
+    rows = list(runs[0]["rows"])
+    out_rows, comparisons = {}, {}
+    lcr0 = {}
+    j0 = {}
+    for row in rows:
+        recs = [r["rows"][row] for r in runs]
+        start = np.array([x["curve"][x["episodes"].index(x["start_episodes"])] for x in recs])
+        final = np.array([x["curve"][-1] for x in recs])
+        e2x = [metrics.episodes_to_threshold(x["episodes"], x["curve"], 2.0 * j) for x, j in zip(recs, js)]
+        lcr0[row] = metrics.log_cost_ratio(start, js)
+        j0[row] = start
+        out_rows[row] = {
+            "start": metrics.mean_ci(start), "final": metrics.mean_ci(final),
+            "start_episodes": int(max(x["start_episodes"] for x in recs)),
+            "budget_episodes": int(max(x["episodes"][-1] for x in recs)),
+            "success_rate": {"start": metrics.mean_ci([x["success"][0] for x in recs]),
+                             "end": metrics.mean_ci([x["success"][1] for x in recs])},
+            "log_cost_ratio": {"start": metrics.mean_ci(lcr0[row]),
+                               "end": metrics.mean_ci(metrics.log_cost_ratio(final, js))},
+            "episodes_to_2x": {**metrics.mean_ci([e for e, _ in e2x]), "reached": int(sum(ok for _, ok in e2x))},
+            "failed_seeds": sum(r["rows"][row].get("failed", False) for r in runs),
+            "wall_time": float(sum(x.get("wall_time", 0.0) for x in recs)),
+        }
+        maps = [x["mapping"] for x in recs if "mapping" in x]
+        if maps and "distance_to_oracle" in maps[0]:
+            out_rows[row]["distance_to_oracle"] = metrics.mean_ci([m["distance_to_oracle"] for m in maps])
+            out_rows[row]["cross_procrustes"] = metrics.mean_ci([m["cross_procrustes"] for m in maps])
+        if any("timings" in x for x in recs):
+            out_rows[row]["align_time"] = metrics.mean_ci([x.get("timings", {}).get("align", 0.0) for x in recs])
+    if "control" in rows:
+        for row in rows:
+            if row in BASELINE_ROWS:
+                continue
+            c = {"vs_control": metrics.paired_ci(lcr0["control"], lcr0[row])}
+            if "oracle" in rows:
+                rf = metrics.realised_fraction(j0[row], j0["control"], j0["oracle"])
+                c["realised_fraction"] = metrics.mean_ci(rf[np.isfinite(rf)]) if np.isfinite(rf).any() else \
+                    {"mean": float("nan"), "ci95": float("nan"), "median": float("nan"), "n": 0}
+            comparisons[row] = c
     return {
-        "kind": sc.kind,
-        "source": sc.source.system,
-        "target": sc.target.system,
-        "seeds": len(runs),
-        "jumpstart": metrics.mean_ci(tr[:, 0] - br[:, 0]),
-        "jumpstart_vs_zero": metrics.mean_ci(tr[:, 0] - bz[:, 0]),
-        "auc_ratio": metrics.auc_ratio(tr, br),
-        "auc_ratio_vs_zero": metrics.auc_ratio(tr, bz),
-        "jumpstart_vs_goal_tracking": metrics.mean_ci(tr[:, 0] - gt[:, 0]),
-        "auc_ratio_vs_goal_tracking": metrics.auc_ratio(tr, gt),
-        "gap_closed_goal_tracking": metrics.mean_ci(metrics.gap_closed(gt[:, 0], br[:, 0], js)),
-        "final": {"transfer": metrics.mean_ci(tr[:, -1]), "baseline": metrics.mean_ci(br[:, -1]),
-                  "baseline_zero": metrics.mean_ci(bz[:, -1]),
-                  "goal_tracking": metrics.mean_ci(gt[:, -1]),
-                  "difference": metrics.mean_ci(tr[:, -1] - br[:, -1])},
-        "gap_closed": metrics.mean_ci(metrics.gap_closed(tr[:, 0], br[:, 0], js)),
-        "j_star": float(js.mean()),
-        "start": {"transfer": metrics.mean_ci(tr[:, 0]), "baseline": metrics.mean_ci(br[:, 0])},
-        "procrustes": metrics.mean_ci(np.array([r["procrustes"] for r in runs])),
-        "init_target_episodes": int(max(r["init_target_episodes"] for r in runs)),
-        "failed_transfers": sum(r["failure"] is not None for r in runs),
+        "kind": sc.kind, "source": sc.source.system, "target": sc.target.system, "seeds": len(runs),
+        "j_star": float(js.mean()), "default_aligner": sc.transfer.aligner["name"],
+        "line8_curriculum": list(line8_config(sc).init_horizons), "rows": out_rows, "comparisons": comparisons,
+        "failures": {row: sum(row in r["failures"] for r in runs) for row in rows},
     }
 
 
@@ -372,9 +483,9 @@ def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False
         nonlocal done
         done += 1
         runs[name].append(r)
-        note = f"  TRANSFER FAILED: {r['failure']}" if r["failure"] else ""
-        log(f"[{name}] seed {r['seed']}: J_tr(0) {r['transfer'][0]:.4g}  J_rand(0) {r['baseline_random'][0]:.4g}  "
-            f"final {r['transfer'][-1]:.4g} vs {r['baseline_random'][-1]:.4g}  J* {r['j_star']:.4g}  "
+        note = "".join(f"  {row} FAILED: {msg}" for row, msg in r["failures"].items())
+        starts = "  ".join(f"{row} {_start_of(rec):.3g}" for row, rec in r["rows"].items())
+        log(f"[{name}] seed {r['seed']}: J(θ0) {starts}  J* {r['j_star']:.3g}  "
             f"({done}/{len(jobs_list)}, {time.perf_counter() - t0:.0f} s){note}")
 
     if jobs > 1:
@@ -384,18 +495,19 @@ def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False
     else:
         for job in jobs_list:
             collect(*_run_seed_job(job))
-    results: dict[str, Any] = {"scenarios": {}, "quick": quick, "first_seed": first_seed,
-                               "command": " ".join(sys.argv)}
+    results: dict[str, Any] = {"scenarios": {}, "quick": quick, "first_seed": first_seed, "jobs": jobs,
+                               "command": " ".join(["maxdt", *(_portable(a) for a in sys.argv[1:])])}
     for sc in scenarios:
         rs = sorted(runs[sc.name], key=lambda r: r["seed"])
         summary = summarise(sc, rs)
         summary["source_policy"] = policies[sc.name][1]
-        summary["per_seed"] = [{k: v for k, v in r.items() if k not in CURVES}
-                               for r in rs]
+        summary["per_seed"] = [{**{k: v for k, v in r.items() if k != "rows"},
+                                "rows": {row: {k: v for k, v in rec.items() if k not in ("episodes", "curve")}
+                                         for row, rec in r["rows"].items()}} for r in rs]
         results["scenarios"][sc.name] = summary
         runs[sc.name] = rs
     _write_curves(out / "curves.csv", runs)
-    plots.plot_suite(out, scenarios, runs)
+    plots.plot_suite(out, scenarios, runs, {sc.name: sc.transfer.aligner['name'] for sc in scenarios})
     if sweep:
         results["sample_sweep"] = studies.sample_sweep(out, quick=quick, jobs=jobs, log=log,
                                                        seeds=2 if quick else 5, first_seed=first_seed)
@@ -407,12 +519,27 @@ def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False
     return results
 
 
+def _start_of(rec: dict) -> float:
+    return rec["curve"][rec["episodes"].index(rec["start_episodes"])]
+
+
+def _portable(arg: str) -> str:
+    """A command-line argument without this machine's home or temp folders in it."""
+    p = Path(arg)
+    if p.is_absolute():
+        try:
+            return str(p.relative_to(Path.cwd()))
+        except ValueError:
+            return p.name if p.exists() else arg
+    return arg
+
+
 def _write_curves(path: Path, runs: dict[str, list[dict]]) -> None:
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["scenario", "seed", "method", "iteration", "return"])
+        w.writerow(["scenario", "seed", "row", "target_episodes", "return"])
         for name, rs in runs.items():
             for r in rs:
-                for method in CURVES:
-                    for i, v in enumerate(r[method]):
-                        w.writerow([name, r["seed"], method, i, repr(float(v))])
+                for row, rec in r["rows"].items():
+                    for e, v in zip(rec["episodes"], rec["curve"]):
+                        w.writerow([name, r["seed"], row, e, repr(float(v))])
