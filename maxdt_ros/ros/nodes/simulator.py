@@ -50,7 +50,7 @@ import numpy as np
 import dataclasses
 import re
 
-from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
+from ..params import READ_ONLY_NOTE, Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
 from . import BackgroundSpin, lazy_node
 
 NODE_NAME = "simulator"
@@ -252,7 +252,8 @@ def _make_node_class():
                 raise ParameterError(f"parameter 'params.{unknown[0]}': {system} has no parameter {unknown[0]!r}; "
                                      f"known: {', '.join(defaults)}")
             for name, default in defaults.items():
-                desc = ParameterDescriptor(description=f"{system} physical parameter {name} (default {default:g})",
+                desc = ParameterDescriptor(description=f"{system} physical parameter {name} (default {default:g}; "
+                                                       f"{READ_ONLY_NOTE})",
                                            read_only=True, dynamic_typing=True)
                 value = self.declare_parameter(f"params.{name}", float(default), desc).value
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
