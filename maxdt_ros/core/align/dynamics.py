@@ -1,0 +1,223 @@
+"""Dynamics-consistent alignment from (s, a, s′): χ_S from linear models fitted to each domain's traces.
+
+Each domain's traces give ``ds/dt ≈ F s + G a + b`` by least squares (:func:`._linear.fit_dynamics`).
+Two criteria for χ (m_T × m_S), both quadratic in vec χ, in coordinates whitened by each
+domain's trace-state standard deviations (so that no unit dominates):
+
+``intertwine`` (same domain)
+    χ F_S = F_T χ and χ G_S = G_T C for some action map C: the source's open-loop dynamics seen
+    through χ are the target's. C is eliminated in closed form (C = G_T⁺ χ G_S), leaving
+    ``‖χ F_S − F_T χ‖² + ‖(I − Π_T) χ G_S‖²`` with Π_T the projector on range G_T; χ is its
+    smallest eigenvector under ‖χ‖_F = 1 (which excludes χ = 0; C is reported in the metadata).
+    Needs the source and the target to share eigen-structure: a stable oscillator has no
+    intertwiner with an unstable pole, so across domains it fails.
+
+``feasible`` (across domains)
+    The reflected trajectories y = χ x(t) of π*_S's closed loop ẋ = F_S^cl x must be ones the
+    target can follow: ẏ − F_T y = (χ F_S^cl − F_T χ) x must lie in range G_T. The residual
+    outside it, ``‖(I − Π_T)(χ F_S^cl − F_T χ)‖²`` weighted by the source traces' second moments,
+    is what no target action can produce. Its null space is k_T·m_S-dimensional (more χ than
+    constraints: any flat output of the target can carry the source's motion), so a rule picks
+    one with target data only (``select``):
+
+    - ``lqr_ratio`` (default): minimise (J_T(reflection) + ρ·infeasibility) / V_T(reflected start),
+      the target cost of following the reflected trajectories (state cost Q_T and the input the
+      fitted target model needs, R_T) over the optimal cost from their start points under the
+      fitted target model (V_T = yᵀ P_T y, P_T from the continuous Riccati equation of (F_T, G_T,
+      Q_T, R_T)). The ratio is ≥ 1 for a feasible reflection and 1 only when it is the target's
+      own optimal motion; it is scale-free, so it compares directions of χ. Source knowledge
+      enters through the closed-loop motion (π*_S's poles and modes); the target only chooses
+      how to embed it.
+    - ``residual``: the smallest eigenvector of the infeasibility alone.
+
+``mode="auto"`` (default) uses ``intertwine`` when the two tasks are of the same system (by the
+context's system names, else equal state and action dimensions) and ``feasible`` otherwise.
+
+χ's scale: a linear reflection χ e^{F t} χ⁺ y₀ is invariant to it, but π*_S runs on a nonlinear
+source from χ⁺ y₀, so the scale is fixed by :func:`._linear.fix_scale` (χ⁺ maps the target start
+spread into the source's). Sign: :func:`._linear.flip_sign`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from . import AlignContext, Traces, register
+from ._linear import (LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std, state_std,
+                      unvec)
+
+DEFAULTS = {"mode": "auto", "select": "auto", "closed_loop": "traces", "rho": 100.0, "bias": True,
+            "ridge": 1e-8, "scale": "start", "region": 2.0}
+
+
+def _quad(fn, rows: int, cols: int) -> np.ndarray:
+    """Gram matrix MᵀM of the linear map vec χ ↦ vec fn(χ) (built column by column)."""
+    cols_ = []
+    for j in range(cols):
+        for i in range(rows):
+            E = np.zeros((rows, cols))
+            E[i, j] = 1.0
+            cols_.append(np.asarray(fn(E)).ravel())
+    M = np.stack(cols_, axis=1)
+    return M.T @ M
+
+
+def _smallest(H: np.ndarray, B: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and the eigenvector of the smallest of H v = λ B v."""
+    H = 0.5 * (H + H.T)
+    if B is None:
+        w, V = np.linalg.eigh(H)
+    else:
+        w, V = scipy.linalg.eigh(H, 0.5 * (B + B.T))
+    return w, V[:, 0]
+
+
+def _projector_out(G: np.ndarray) -> np.ndarray:
+    """I − Π with Π the orthogonal projector on range G (rank by SVD)."""
+    U, s, _ = np.linalg.svd(G, full_matrices=False)
+    r = int((s > max(G.shape) * np.finfo(float).eps * (s[0] if s.size else 0)).sum())
+    U = U[:, :r]
+    return np.eye(G.shape[0]) - U @ U.T
+
+
+def _same_domain(source: Traces, target: Traces, ctx: AlignContext) -> bool:
+    ss, ts = ctx.source_system, ctx.target_system
+    if ss is not None and ts is not None:
+        return getattr(ss, "name", None) == getattr(ts, "name", None)
+    ka = None if source.actions is None else source.actions.shape[2]
+    kb = None if target.actions is None else target.actions.shape[2]
+    return source.states.shape[2] == target.states.shape[2] and ka == kb
+
+
+def _closed_loop(source: Traces, ctx: AlignContext, model: LinearModel, how: str, bias: bool, ridge: float,
+                 region: float | None):
+    """F_S^cl: fitted from the source states alone (``traces``) or F_S + G_S K from π*_S (``policy``)."""
+    if how == "traces":
+        return fit_dynamics(source, ctx.source_system, use_actions=False, bias=bias, ridge=ridge,
+                            region=region).F
+    if how == "policy":
+        pol = ctx.source_policy
+        if pol is None:
+            raise ValueError("aligner dynamics: closed_loop='policy' needs the source policy in the context")
+        m = source.states.shape[2]
+        if pol.features not in ("state", "state_bias") or pol.theta.shape[0] < m:
+            raise ValueError(f"aligner dynamics: cannot read a linear gain from features {pol.features!r}")
+        return model.F + model.G @ pol.theta[:m].T
+    raise ValueError(f"aligner dynamics: closed_loop must be 'traces' or 'policy', got {how!r}")
+
+
+def _weights(system, m: int, k: int):
+    Q = getattr(system, "Q", None)
+    R = getattr(system, "R", None)
+    return (np.eye(m) if Q is None else np.asarray(Q, float)), (np.eye(k) if R is None else np.asarray(R, float))
+
+
+def _sqrt_psd(S: np.ndarray) -> np.ndarray:
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    return V * np.sqrt(np.maximum(w, 0.0))
+
+
+def dynamics_objective(source: Traces, target: Traces, params: dict, context: AlignContext) -> dict:
+    """The criterion as quadratic forms over vec χ̃ (χ̃ = D_T⁻¹ χ D_S, whitened coordinates).
+
+    Returns ``H`` (to minimise), ``B`` (the normalising form of ``lqr_ratio``, else None: ‖χ̃‖ = 1),
+    ``ds`` / ``dt`` (the whitening scales), ``mode``, ``select`` and ``meta``.
+    """
+    p = {**DEFAULTS, **params}
+    unknown = sorted(set(p) - set(DEFAULTS))
+    if unknown:
+        raise ValueError(f"aligner dynamics: unknown parameters {unknown}; known: {sorted(DEFAULTS)}")
+    if p["mode"] not in ("auto", "intertwine", "feasible"):
+        raise ValueError(f"aligner dynamics: mode must be auto, intertwine or feasible, got {p['mode']!r}")
+    if p["select"] not in ("auto", "lqr_ratio", "residual"):
+        raise ValueError(f"aligner dynamics: select must be auto, lqr_ratio or residual, got {p['select']!r}")
+    if p["scale"] not in ("start", "none"):
+        raise ValueError(f"aligner dynamics: scale must be 'start' or 'none', got {p['scale']!r}")
+    if source.actions is None or target.actions is None:
+        raise ValueError("aligner dynamics: needs the traces' actions (s, a, s′); got states only")
+    ss, ts = context.source_system, context.target_system
+    m_s, m_t = source.states.shape[2], target.states.shape[2]
+    k_s, k_t = source.actions.shape[2], target.actions.shape[2]
+    mode = p["mode"]
+    if mode == "auto":
+        mode = "intertwine" if _same_domain(source, target, context) else "feasible"
+    select = p["select"]
+    if select == "auto":  # measured (benchmarks/bench_aligners.py): the ratio helps only across domains
+        select = "residual" if mode == "intertwine" else "lqr_ratio"
+    bias, ridge = bool(p["bias"]), float(p["ridge"])
+    region = None if p["region"] is None else float(p["region"])
+    ms = fit_dynamics(source, ss, bias=bias, ridge=ridge, region=region)
+    mt = fit_dynamics(target, ts, bias=bias, ridge=ridge, region=region)
+
+    # whitened coordinates: x̃ = x / σ_S, ỹ = y / σ_T, actions by their standard deviations
+    ds, dt_ = state_std(source), state_std(target)
+    da_s = np.maximum(source.actions.reshape(-1, k_s).std(axis=0), 1e-9)
+    da_t = np.maximum(target.actions.reshape(-1, k_t).std(axis=0), 1e-9)
+    Fs = ms.F * ds[None, :] / ds[:, None]
+    Gs = ms.G * da_s[None, :] / ds[:, None]
+    Ft = mt.F * dt_[None, :] / dt_[:, None]
+    Gt = mt.G * da_t[None, :] / dt_[:, None]
+    out_t = _projector_out(Gt)
+    meta: dict = {"mode": mode, "source_fit_rms": ms.rms.tolist(), "target_fit_rms": mt.rms.tolist()}
+    B = None
+    Fcl = _closed_loop(source, context, ms, p["closed_loop"], bias, ridge, region) if mode == "feasible" or \
+        select == "lqr_ratio" else None
+    if mode == "intertwine":
+        H = _quad(lambda X: np.concatenate([(X @ Fs - Ft @ X).ravel(), (out_t @ X @ Gs).ravel()]), m_t, m_s)
+        # a_T = C a_S with C = G_T⁺ χ G_S (whitened), reported in raw units once χ̃ is known
+        meta["_action_map"] = (np.linalg.pinv(Gt), Gs, da_s, da_t)
+    xs = source.states / ds
+    step = float(getattr(ss, "dt", 1.0) or 1.0)
+    L = _sqrt_psd(step * np.einsum("nti,ntj->ij", xs[:, :-1], xs[:, :-1]) / xs.shape[0])  # ∫ x xᵀ dt
+    L0 = _sqrt_psd(np.einsum("ni,nj->ij", xs[:, 0], xs[:, 0]) / xs.shape[0])  # E x₀ x₀ᵀ
+    if Fcl is not None:
+        Fcl = Fcl * ds[None, :] / ds[:, None]
+        meta["closed_loop"] = p["closed_loop"]
+    if mode == "feasible":
+        H = _quad(lambda X: out_t @ (X @ Fcl - Ft @ X) @ L, m_t, m_s)
+    if select == "lqr_ratio":
+        Q, R = _weights(ts, m_t, k_t)
+        Qw = Q * dt_[None, :] * dt_[:, None]
+        Rw = R * da_t[None, :] * da_t[:, None]
+        try:
+            P = scipy.linalg.solve_continuous_are(Ft, Gt, Qw, Rw)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            meta["select_fallback"] = f"no Riccati solution for the fitted target model ({exc})"
+            select = "residual"
+        else:
+            Gp = np.linalg.pinv(Gt)
+            sq, sr, sp = _sqrt_psd(Qw), _sqrt_psd(Rw), _sqrt_psd(P)
+            cost = _quad(lambda X: np.concatenate([(sq.T @ X @ L).ravel(),
+                                                   (sr.T @ Gp @ (X @ Fcl - Ft @ X) @ L).ravel()]), m_t, m_s)
+            B = _quad(lambda X: sp.T @ X @ L0, m_t, m_s)
+            rho = float(p["rho"]) * np.trace(cost) / max(np.trace(H), 1e-300)
+            H = cost + rho * H
+    meta["select"] = select
+    return {"H": H, "B": B, "ds": ds, "dt": dt_, "mode": mode, "select": select, "meta": meta, "params": p}
+
+
+@register("dynamics")
+def align_dynamics(source: Traces, target: Traces, params: dict, context: AlignContext):
+    ss, ts = context.source_system, context.target_system
+    m_s, m_t = source.states.shape[2], target.states.shape[2]
+    obj = dynamics_objective(source, target, params, context)
+    meta, ds, dt_ = obj["meta"], obj["ds"], obj["dt"]
+    w, v = _smallest(obj["H"], obj["B"])
+    chi_w = unvec(v, m_t, m_s)
+    am = meta.pop("_action_map", None)
+    if am is not None:
+        Gp, Gs, da_s, da_t = am
+        C = Gp @ chi_w @ Gs
+        meta["action_map"] = ((C / da_t[:, None]) * da_s[None, :]).tolist()
+    meta["eigenvalues"] = [float(x) for x in w[: min(6, len(w))]]
+    chi = flip_sign(chi_w * dt_[:, None] / ds[None, :])  # back to raw units: χ = D_T χ̃ D_S⁻¹
+    factor = 1.0
+    if obj["params"]["scale"] == "start":
+        chi, factor = fix_scale(chi, start_std(source, ss), start_std(target, ts))
+    meta["scale_factor"] = float(factor)
+    meta.update({"source_domain": getattr(ss, "name", "source"), "target_domain": getattr(ts, "name", "target"),
+                 "n_source": int(source.states.shape[0] * source.states.shape[1]),
+                 "n_target": int(target.states.shape[0] * target.states.shape[1]),
+                 "feature_map": "state", "procrustes": float("nan")})
+    return mapping_from_chi(chi, meta)
