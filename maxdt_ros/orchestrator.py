@@ -7,8 +7,10 @@ CONFIG``) and ``maxdt run --resume RUN_DIR`` read one graph experiment file
 1. makes ``<out>/<UTC time>-<name>/`` with the config used (``config.yaml``), the resolved scenario
    (``scenario.yaml``), one ROS 2 parameter file per node (``params/<node>.yaml``) and the node
    logs (``logs/<node>.log``);
-2. takes its own ROS_DOMAIN_ID (unless ROS_DOMAIN_ID is set) and localhost-only discovery (unless
-   the experiment names ``hosts``: then ``ROS_STATIC_PEERS`` and SUBNET discovery);
+2. takes its own ROS_DOMAIN_ID (one no other run holds and no DDS participant on this host is on)
+   unless ROS_DOMAIN_ID is exported (then that one, as ROS tools do; it warns if DDS participants
+   are already on it), says which and why, and uses localhost-only discovery (unless the
+   experiment names ``hosts``: then ``ROS_STATIC_PEERS`` and SUBNET discovery);
 3. starts each local node as its own process (``python -m maxdt_ros.ros.nodes.<exe> --ros-args
    --params-file F -r __ns:=NS``) in its own process group (a simulator with ``workers: K`` as K
    processes in ``NS/w0`` .. ``NS/w<K-1>``), prints the command line of each ``external`` node (to
@@ -425,14 +427,9 @@ class Run:
     # -------------------------------------------------------------- environment
 
     def _environment(self) -> dict:
-        from .ros.process import claim_domain, node_env
+        from .ros.process import choose_domain, node_env
 
-        env_domain = os.environ.get("ROS_DOMAIN_ID", "")
-        if env_domain.strip():
-            domain = int(env_domain)
-        else:
-            self.claim = claim_domain()
-            domain = self.claim.id
+        domain, self.domain_reason, self.claim = choose_domain()
         self.domain_id = domain
         extra = {}
         discovery = self.exp.discovery_range or None
@@ -486,7 +483,8 @@ class Run:
             "name": self.exp.name, "scenario": self.sc.name, "seed": self.exp.seed, "status": "running",
             "partial": True, "domain_id": self.domain_id, "resumes": self.resumes, "progress": self.progress})
         self.log(f"{'resume' if self.resuming else 'run'} {self.exp.name}: scenario {self.sc.name}"
-                 f"{' (quick)' if self.exp.quick else ''}, seed {self.exp.seed}, ROS_DOMAIN_ID {self.domain_id}, "
+                 f"{' (quick)' if self.exp.quick else ''}, seed {self.exp.seed}, ROS_DOMAIN_ID {self.domain_id} "
+                 f"({self.domain_reason}), "
                  f"discovery {self.discovery}" + (f", static peers {env['ROS_STATIC_PEERS']}" if self.exp.hosts else "")
                  + f"; writing {self.dir}")
         prev_term = signal.signal(signal.SIGTERM, _on_sigterm)

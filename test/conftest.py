@@ -7,6 +7,8 @@ Kept minimal and fixture-free: it only makes a plain `python -m pytest` behave l
 - ROS_DOMAIN_ID: other processes on this machine may use domain 0; unless set, this session takes
   one from its process id (10..89). Subprocess nodes inherit it. Tests needing isolation from
   each other set their own.
+- This process is a child subreaper (Linux): a node whose parent (an orchestrator) dies is
+  re-parented here, so tests find their own processes by parentage (ros_util.descendants).
 """
 import os
 import sys
@@ -17,3 +19,11 @@ if _prefix not in _paths:
     os.environ['AMENT_PREFIX_PATH'] = os.pathsep.join([_prefix] + _paths)
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(10 + os.getpid() % 80))
+
+if sys.platform == 'linux':
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)  # PR_SET_CHILD_SUBREAPER
+    except Exception:  # noqa: BLE001 - best effort
+        pass

@@ -169,23 +169,56 @@ def module_graph(tmp_path_factory):
         g.close()
 
 
+def _stat(pid: int) -> tuple[str, int] | None:
+    """(state, parent pid) of a process, or None when it is gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return fields[0], int(fields[1])
+
+
+def descendants(root: int | None = None) -> list[int]:
+    """PIDs of the live (not zombie) descendants of ``root`` (default: this test process), by the
+    parent links in /proc. With this process a child subreaper (test/conftest.py), a node whose
+    parent (an orchestrator) died is re-parented here and still counts: the test's own processes
+    are found by parentage, never by an environment value another ROS program could share."""
+    root = os.getpid() if root is None else root
+    parent = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            st = _stat(int(entry.name))
+            if st is not None and st[0] != "Z":
+                parent[int(entry.name)] = st[1]
+    out = []
+    for pid in parent:
+        p, seen = pid, 0
+        while p in parent and seen < 64:
+            p, seen = parent[p], seen + 1
+            if p == root:
+                out.append(pid)
+                break
+    return sorted(out)
+
+
 def processes_with_env(key: str, value: str) -> list[int]:
-    """PIDs of live processes whose environment has ``key=value`` (to find orphans)."""
+    """PIDs of this test process's live descendants (see :func:`descendants`) whose environment
+    has ``key=value`` (to find orphans of one run among the test's own processes). A process that
+    this test did not start is never counted, whatever its environment (a ROS node outside the
+    project on the same ROS_DOMAIN_ID, say). Re-parented orphans that exit stay zombies (not
+    counted) until the test session ends: reaping them could take a status subprocess waits for."""
     pids = []
     needle = f"{key}={value}".encode()
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit() or int(entry.name) == os.getpid():
-            continue
+    for pid in descendants():
         try:
-            env = (entry / "environ").read_bytes()
-            stat = (entry / "stat").read_text()
+            env = Path(f"/proc/{pid}/environ").read_bytes()
         except OSError:
             continue
-        if ") Z " in stat:  # zombie: already dead
-            continue
         if needle in env.split(b"\0"):
-            pids.append(int(entry.name))
+            pids.append(pid)
     return pids
+
 
 
 # ------------------------------------------------------------------------------- orchestrated runs

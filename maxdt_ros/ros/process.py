@@ -10,7 +10,12 @@ Shared by the orchestrator and the graph tests. Nothing here imports rclpy.
   go to its whole process group), with ``PR_SET_PDEATHSIG`` = SIGTERM on Linux (a child does not
   outlive an orchestrator that is killed).
 * :func:`claim_domain` takes a ROS_DOMAIN_ID no cooperating process on this machine holds (a
-  lock file per id), so concurrent tests and runs never share a domain.
+  lock file per id) *and* on which no DDS participant of any software is running on this host
+  (:func:`domain_ports`: the domain's RTPS ports bound here), so concurrent tests and runs never
+  share a domain, with each other or with ROS nodes outside this project.
+* :func:`choose_domain` is the orchestrator's rule: an exported ``ROS_DOMAIN_ID`` is used as it is
+  (the ROS convention: the user wants to look at the run on that domain), otherwise a claimed one;
+  it returns the reason, which the run prints.
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ import time
 from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
-__all__ = ["node_command", "node_env", "NodeProcess", "claim_domain", "DomainClaim", "stop_all", "NODE_MODULES"]
+__all__ = ["node_command", "node_env", "NodeProcess", "claim_domain", "choose_domain", "domain_ports", "DomainClaim",
+           "stop_all", "NODE_MODULES"]
 
 #: executable name -> module run with ``python -m``
 NODE_MODULES = {
@@ -275,14 +281,73 @@ class DomainClaim:
         return f"DomainClaim({self.id})"
 
 
+#: the RTPS well-known port mapping (DDSI-RTPS 2.x, section 9.6.1.1; Fast DDS and Cyclone DDS use it):
+#: a participant of domain d binds ports in [PB + DG d, PB + DG (d + 1))
+_PORT_BASE, _DOMAIN_GAIN = 7400, 250
+
+
+def domain_ports(domain_id: int) -> list[int]:
+    """UDP ports of ``domain_id``'s RTPS port range bound on this host (this network namespace),
+    by any process of any user, read from /proc/net/udp and /proc/net/udp6.
+
+    Every DDS participant binds its unicast discovery (metatraffic) port there, also with
+    localhost-only discovery (measured with Fast DDS: 7410 + 250 d + 2 i and the next port for
+    participant i), so an empty list means no DDS participant runs on that domain here (unless one
+    was configured with a non-standard port mapping or without UDP). Not Linux: always empty."""
+    lo = _PORT_BASE + _DOMAIN_GAIN * int(domain_id)
+    hi = lo + _DOMAIN_GAIN
+    ports = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            if len(fields) < 2:
+                continue
+            try:
+                port = int(fields[1].rsplit(":", 1)[1], 16)
+            except (IndexError, ValueError):
+                continue
+            if lo <= port < hi:
+                ports.add(port)
+    return sorted(ports)
+
+
+def choose_domain(environ: Mapping[str, str] | None = None) -> tuple[int, str, "DomainClaim | None"]:
+    """(domain id, why, claim or None): the exported ``ROS_DOMAIN_ID`` if there is one, else a
+    claimed domain of its own (see :func:`claim_domain`). ``why`` says which, and for an exported
+    domain whether DDS participants are already on it (another ROS graph, or the external nodes the
+    experiment waits for)."""
+    env = os.environ if environ is None else environ
+    text = env.get("ROS_DOMAIN_ID", "").strip()
+    if text:
+        if not text.isdigit():
+            raise ValueError(f"ROS_DOMAIN_ID={text!r}: expected a domain id (an integer, 0-101 on Linux)")
+        d = int(text)
+        busy = domain_ports(d)
+        why = "exported ROS_DOMAIN_ID (unset it to give the run a domain of its own)"
+        if busy:
+            why += (f"; WARNING: {len(busy)} DDS port(s) of domain {d} already bound on this host (another ROS "
+                    f"graph shares this domain; its nodes will see this run's topics)")
+        return d, why, None
+    claim = claim_domain()
+    return claim.id, "its own: no other run holds it and no DDS participant was on it", claim
+
+
 def claim_domain(lo: int = 10, hi: int = 101, avoid: Iterable[int] = ()) -> DomainClaim:
-    """Claim a free domain id in [lo, hi] (Linux-safe range), starting from one derived from the pid."""
+    """Claim a free domain id in [lo, hi] (Linux-safe range), starting from one derived from the pid.
+
+    Free: no lock held by a cooperating process (this package's tests and runs) and no DDS
+    participant on it on this host (:func:`domain_ports`), checked after taking the lock."""
     avoid = set(avoid)
     env_id = os.environ.get("ROS_DOMAIN_ID")
     if env_id and env_id.isdigit():
         avoid.add(int(env_id))  # the session's own domain stays for its direct users
     _DOMAIN_DIR.mkdir(parents=True, exist_ok=True)
     span = hi - lo + 1
+    in_use: list[int] = []
     start = (os.getpid() * 7 + int(time.monotonic() * 1000)) % span
     for i in range(span):
         d = lo + (start + i) % span
@@ -296,5 +361,12 @@ def claim_domain(lo: int = 10, hi: int = 101, avoid: Iterable[int] = ()) -> Doma
             if exc.errno in (errno.EAGAIN, errno.EACCES):
                 continue
             raise
+        busy = domain_ports(d)
+        if busy:  # a ROS node outside this project (or one that does not lock) is on it
+            in_use.append(d)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+            continue
         return DomainClaim(d, fd)
-    raise RuntimeError(f"no free ROS_DOMAIN_ID in [{lo}, {hi}]: every lock in {_DOMAIN_DIR} is held")
+    raise RuntimeError(f"no free ROS_DOMAIN_ID in [{lo}, {hi}]: every lock in {_DOMAIN_DIR} is held or a DDS "
+                       f"participant is on the domain" + (f" (participants on {in_use})" if in_use else ""))
