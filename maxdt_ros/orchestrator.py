@@ -266,8 +266,9 @@ def _previous_bags(run_dir: Path, record_dir: Path) -> list[str]:
 
 
 def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
-               record_dir: Path | None = None) -> list[PlannedNode]:
-    """The nodes of the run with their parameters (what goes into the params files)."""
+               record_dir: Path | None = None, hold: bool = False) -> list[PlannedNode]:
+    """The nodes of the run with their parameters (what goes into the params files). ``hold``:
+    every learner lingers after its work (``maxdt run --hold``), so the graph stays up."""
     ns = {k: exp.nodes[k].namespace for k in NODE_KEYS}
     sims = {k: exp.worker_namespaces(k) for k in ("source_sim", "target_sim", "baseline_sim")}
     cfg = sc.transfer
@@ -302,8 +303,8 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
             **({"target_bag": str(sc.target_bag)} if sc.target_bag else {}),
         },
         "source_learner": learner("source", "source_sim", linger=True),
-        "target_learner": learner("target", "target_sim", linger=False, source_simulators=sims["source_sim"]),
-        "baseline_learner": learner("baseline", "baseline_sim", linger=False, baseline_init=exp.baseline_init),
+        "target_learner": learner("target", "target_sim", linger=hold, source_simulators=sims["source_sim"]),
+        "baseline_learner": learner("baseline", "baseline_sim", linger=hold, baseline_init=exp.baseline_init),
     }
     out = []
     for key in exp.active:
@@ -359,7 +360,7 @@ class Run:
     """One orchestrated run (see the module docstring). ``resume_dir``: continue that run."""
 
     def __init__(self, exp: GraphExperiment, sc, source_path: Path, out: Path, log=print, *,
-                 resume_dir: Path | None = None, record: bool = False) -> None:
+                 resume_dir: Path | None = None, record: bool = False, hold: bool = False) -> None:
         from .cli import run_dir
 
         self.exp, self.sc, self.log = exp, sc, log
@@ -417,7 +418,8 @@ class Run:
             while self.record_dir.exists():
                 self.record_dir = self.dir / f"bag.resume{i}"
                 i += 1
-        self.plan = plan_nodes(exp, sc, self.dir, resume=self.resuming, record_dir=self.record_dir)
+        self.hold = hold
+        self.plan = plan_nodes(exp, sc, self.dir, resume=self.resuming, record_dir=self.record_dir, hold=hold)
         self.nodes_by_key = {n.key: n for n in self.plan}
         for node in self.plan:
             write_params_file(self.dir / "params" / f"{node.key}.yaml", node)
@@ -511,6 +513,8 @@ class Run:
             self._follow()
             self.status = "ok"
             rc = EXIT_OK
+            if self.hold:
+                self._hold()
         except (KeyboardInterrupt, _Stop) as exc:
             self.status = "interrupted"
             self.failure = "interrupted" + (" (SIGTERM)" if isinstance(exc, _Stop) else " (SIGINT)")
@@ -654,11 +658,29 @@ class Run:
                 next_look = time.monotonic() + 1.0
             local_done = {roles[k] for k in finished}
             if need <= (self.done_roles | local_done) and all(
-                    self.procs[k].returncode == 0 for k in self.procs if k in ("target_learner", "baseline_learner")):
+                    self.procs[k].returncode == 0 or (self.hold and k in self.done_keys())
+                    for k in self.procs if k in ("target_learner", "baseline_learner")):
                 break
             if time.monotonic() > deadline:
                 raise _NodeFailed(f"the run did not finish within timeouts.run = {self.exp.timeouts.run:g} s "
                                   f"(waiting for {', '.join(sorted(need - self.done_roles - local_done))})")
+
+    def done_keys(self) -> set[str]:
+        """The learners' node keys whose ``done`` progress arrived."""
+        return {k for k, r in self._ROLES.items() if r in self.done_roles}
+
+    def _hold(self) -> None:
+        """``--hold``: keep the finished graph up (the learners linger) for ``ros2 node/topic/param``
+        until Ctrl-C or SIGTERM, watching that no node fails meanwhile."""
+        self.log(f"holding the graph up for inspection: ROS_DOMAIN_ID={self.domain_id} "
+                 f"ROS_AUTOMATIC_DISCOVERY_RANGE={self.discovery}; Ctrl-C to stop it (results are written then)")
+        finished: set[str] = set()
+        try:
+            while True:
+                self._executor.spin_once(timeout_sec=0.5)
+                self._check_children(finished)
+        except (KeyboardInterrupt, _Stop):
+            self.log("stopping the held graph")
 
     def _on_progress(self, role: str, d: dict) -> None:
         # a repeated iteration (a resumed or restarted learner) is kept once: de-duplicated on (phase, iteration)
@@ -790,7 +812,8 @@ class _NodeFailed(RuntimeError):
 
 
 def run_experiment(config: str | None, out: str | Path = "runs", seed: int | None = None, log=print, *,
-                   resume: str | Path | None = None, record: bool = False) -> tuple[int, Path | None]:
+                   resume: str | Path | None = None, record: bool = False,
+                   hold: bool = False) -> tuple[int, Path | None]:
     """Run one graph experiment (or, with ``resume``, continue the run in that folder); returns
     (exit code, run folder)."""
     from .core.config import ConfigError
@@ -804,7 +827,7 @@ def run_experiment(config: str | None, out: str | Path = "runs", seed: int | Non
         log(f"maxdt run: error: {exc}")
         return EXIT_CONFIG, None
     run = Run(exp, sc, path, Path(out), log=log, resume_dir=Path(resume) if resume is not None else None,
-              record=record)
+              record=record, hold=hold)
     return run.execute(), run.dir
 
 
@@ -838,12 +861,18 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="continue an interrupted run in RUN_DIR from the learners' checkpoints")
     p.add_argument("--record", action="store_true", help="record the run's topics into <run>/bag (a recorder node)")
     p.add_argument("--list", action="store_true", help="list the graph experiments and exit")
+    p.add_argument("--hold", action="store_true",
+                   help="after the run, keep every node up (for ros2 node/topic/param/service) until Ctrl-C")
 
 
 def _cmd_run(args) -> int:
     if args.list:
+        seen: set[str] = set()  # the first config dir that has a name wins, as in graph_experiment_path
         for d in _config_dirs():
             for f in sorted(d.glob("*.yaml")) if d.is_dir() else []:
+                if f.stem in seen:
+                    continue
+                seen.add(f.stem)
                 first = next((ln[1:].strip() for ln in f.read_text().splitlines() if ln.startswith("#")), "")
                 print(f"{f.stem:20s} {first}  ({f})")
         return 0
@@ -851,7 +880,8 @@ def _cmd_run(args) -> int:
         print("maxdt run: error: give either CONFIG or --resume RUN_DIR, not both", flush=True)
         return EXIT_CONFIG
     rc, _ = run_experiment(args.config or ("demo" if args.resume is None else None), args.out, args.seed,
-                           log=lambda s: print(s, flush=True), resume=args.resume, record=args.record)
+                           log=lambda s: print(s, flush=True), resume=args.resume, record=args.record,
+                           hold=args.hold)
     return rc
 
 
