@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import math
 
 import numpy as np
 import pytest
@@ -111,6 +112,30 @@ def test_mapping_round_trip_exactly():
     assert np.array_equal(C.msg_to_mapping(msg).source_offset, np.zeros(4))
     msg.d = 3
     with pytest.raises(C.ConversionError, match="alpha_s"):
+        C.msg_to_mapping(msg)
+
+
+def test_mapping_metadata_round_trips():
+    """aligner, its parameters and scores survive the message (metadata_json), NaN included."""
+    from maxdt_ros.core.align import Traces, align
+    from maxdt_ros.core.systems import make_system
+
+    sm = make_system("mass_spring_damper")
+    rng = np.random.default_rng(6)
+    states = rng.standard_normal((3, 6, 2))
+    tr = Traces(states, rng.standard_normal((3, 5, 1)))
+    m = align("anchored", tr, tr, {"prior": "none", "pairs": [[0, 1, 2.0], [1, 0, 1.0]]})
+    assert m.metadata["aligner"] == "anchored" and m.metadata["aligner_params"]["pairs"]
+    msg = _wire(C.mapping_to_msg(m))
+    assert msg.aligner == "anchored"
+    back = C.msg_to_mapping(msg)
+    assert back == m  # arrays bit-exact and the whole metadata (json-equal)
+    assert math.isnan(back.metadata["procrustes"])
+    msg.metadata_json = ""  # an older publisher: the typed fields, with the aligner's name
+    old = C.msg_to_mapping(msg)
+    assert old.metadata["aligner"] == "anchored" and "aligner_params" not in old.metadata
+    msg.metadata_json = "[1, 2]"
+    with pytest.raises(C.ConversionError, match="metadata_json"):
         C.msg_to_mapping(msg)
 
 

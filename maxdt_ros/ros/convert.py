@@ -14,6 +14,7 @@ or trajectories, ``m`` state dims, ``k`` action dims, ``H`` steps.
 from __future__ import annotations
 
 import array
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -277,6 +278,8 @@ def mapping_to_msg(mapping: InterStateMapping, stamp=None) -> MappingMsg:
     msg.feature_map = str(_meta(meta, "feature_map", ""))
     msg.n_source_points = int(_meta(meta, "n_source", 0))
     msg.n_target_points = int(_meta(meta, "n_target", 0))
+    msg.aligner = str(_meta(meta, "aligner", ""))
+    msg.metadata_json = json.dumps(meta, allow_nan=True, sort_keys=True)
     return msg
 
 
@@ -287,6 +290,28 @@ def msg_to_mapping(msg: MappingMsg) -> InterStateMapping:
         raise ConversionError(f"InterStateMapping: source_dim {ms}, target_dim {mt} and d {d} must be >= 1")
     so = from_f64(msg.source_offset, (ms,), "InterStateMapping.source_offset") if len(msg.source_offset) else None
     to = from_f64(msg.target_offset, (mt,), "InterStateMapping.target_offset") if len(msg.target_offset) else None
+    if msg.metadata_json:  # the whole metadata, as written by mapping_to_msg
+        try:
+            meta = json.loads(msg.metadata_json)
+        except ValueError as exc:
+            raise ConversionError(f"InterStateMapping.metadata_json: not JSON ({exc})") from None
+        if not isinstance(meta, dict):
+            raise ConversionError("InterStateMapping.metadata_json: not a JSON object")
+    else:
+        meta = _fields_metadata(msg, ms, mt, d)
+    return InterStateMapping(
+        from_f64(msg.chi_s, (mt, ms), "InterStateMapping.chi_s"),
+        from_f64(msg.chi_s_pinv, (ms, mt), "InterStateMapping.chi_s_pinv"),
+        from_f64(msg.alpha_s, (ms, d), "InterStateMapping.alpha_s"),
+        from_f64(msg.alpha_t, (mt, d), "InterStateMapping.alpha_t"),
+        source_offset=so,
+        target_offset=to,
+        metadata=meta,
+    )
+
+
+def _fields_metadata(msg: MappingMsg, ms: int, mt: int, d: int) -> dict:
+    """The metadata of a message without metadata_json (an older publisher): its typed fields."""
     meta = {
         "source_domain": msg.source_domain,
         "target_domain": msg.target_domain,
@@ -300,15 +325,9 @@ def msg_to_mapping(msg: MappingMsg) -> InterStateMapping:
         "n_source": int(msg.n_source_points),
         "n_target": int(msg.n_target_points),
     }
-    return InterStateMapping(
-        from_f64(msg.chi_s, (mt, ms), "InterStateMapping.chi_s"),
-        from_f64(msg.chi_s_pinv, (ms, mt), "InterStateMapping.chi_s_pinv"),
-        from_f64(msg.alpha_s, (ms, d), "InterStateMapping.alpha_s"),
-        from_f64(msg.alpha_t, (mt, d), "InterStateMapping.alpha_t"),
-        source_offset=so,
-        target_offset=to,
-        metadata=meta,
-    )
+    if msg.aligner:
+        meta["aligner"] = msg.aligner
+    return meta
 
 
 # --------------------------------------------------------------------------- policy, progress

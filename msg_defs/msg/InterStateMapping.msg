@@ -19,3 +19,10 @@ float64 procrustes      # Procrustes score of the alignment
 string feature_map      # name of the feature map applied before alignment
 uint32 n_source_points
 uint32 n_target_points
+# How the mapping was made (so a mapping read from a topic or a bag says it): the aligner's name
+# (core.align: uma, dynamics, gw, anchored, or a reference such as oracle) and the mapping's whole
+# metadata as one JSON object (aligner_params, scores, domains, ...; NaN allowed). When
+# metadata_json is set, msg_to_mapping takes the metadata from it; the fields above stay filled
+# for tools that read them.
+string aligner
+string metadata_json
