@@ -26,7 +26,7 @@ from maxdt_ros.core.systems import make_system  # noqa: E402
 from maxdt_ros.ros import qos  # noqa: E402
 from maxdt_ros.ros.convert import msg_to_states, reset_request  # noqa: E402
 from maxdt_ros.ros.nodes.simulator import body_rates, wrap_angles  # noqa: E402
-from maxdt_ros.ros.ros_env import RosEnv  # noqa: E402
+from maxdt_ros.ros.ros_env import RosEnv, SimulatorMismatch  # noqa: E402
 
 
 def _done(g, future, what: str, timeout: float = 10.0):
@@ -101,14 +101,15 @@ def test_read_only_parameters_say_so_and_use_sim_time_is_refused(graph):
     states = g.subscribe(StateBatch, "/fr/state", qos.STATE)
     g.start("simulator", namespace="/fr", parameters={"system": "mass_spring_damper", "mode": "freerun"})
     client = _param_client(g, "/fr/simulator")
-    desc = _done(g, client.describe_parameters(["system", "params.mass"]), "describe").descriptors
-    for d in desc:
+    desc = _done(g, client.describe_parameters(["system", "mode", "params.mass"]), "describe").descriptors
+    for d in desc[:2]:
         assert d.read_only and "restart the node to change it" in d.description, d
+    assert not desc[2].read_only and "changeable at run time" in desc[2].description
     res = _done(g, client.set_parameters([Parameter("use_sim_time", value=True)]), "set use_sim_time").results[0]
     assert not res.successful and "nothing publishes /clock" in res.reason
     res = _done(g, client.set_parameters([Parameter("mass", value=3.0)]), "set an undeclared name").results[0]
     assert not res.successful
-    res = _done(g, client.set_parameters([Parameter("params.mass", value=3.0)]), "set a read-only").results[0]
+    res = _done(g, client.set_parameters([Parameter("mode", value="lockstep")]), "set a read-only").results[0]
     assert not res.successful and "read-only" in res.reason.lower()
     # still free-running on wall-clock time after the refused set
     n = len(states)
@@ -220,3 +221,41 @@ def test_freerun_wraps_the_angles(graph):
     rolls = np.array([msg_to_states(m, 6)[0, 0] for m in states])
     assert np.all(rolls >= -math.pi) and np.all(rolls < math.pi)
     assert np.any(np.diff(rolls) < -5.0)  # a wrap: from near pi to near -pi
+
+
+def test_physical_parameters_change_at_run_time(graph):
+    """A valid params.<name> is applied at the next reset (the description follows, and a RosEnv
+    of the old task refuses the changed simulator naming both values); a bad one is refused."""
+    g = graph
+    g.start("simulator", namespace="/rt", parameters={"system": "mass_spring_damper"})
+    client = _param_client(g, "/rt/simulator")
+    res = _done(g, client.set_parameters([Parameter("params.mass", value=-1.0)]), "set a bad mass").results[0]
+    assert not res.successful and "parameter 'params.mass'" in res.reason and "must be > 0" in res.reason
+    res = _done(g, client.set_parameters([Parameter("params.mass", value="heavy")]), "set a string").results[0]
+    assert not res.successful and "expected a number" in res.reason
+    old = make_system("mass_spring_damper")
+    env = RosEnv(g.context, "/rt", old, timeout=10.0)
+    try:
+        env.wait_ready()
+        s0 = np.array([[1.0, 0.0]])
+        env.reset(s0)
+        res = _done(g, client.set_parameters([Parameter("params.mass", value=2.5)]), "set mass 2.5").results[0]
+        assert res.successful, res.reason
+        got = _done(g, client.get_parameters(["params.mass"]), "get").values[0]
+        assert parameter_value_to_python(got) == 2.5
+        # not applied before the next reset: this episode goes on with the old dynamics
+        assert np.array_equal(env.step(np.zeros((1, 1))), old.step(s0, np.zeros((1, 1))))
+        new = make_system("mass_spring_damper", params={"mass": 2.5})
+        with pytest.raises(SimulatorMismatch, match=r"parameter mass: the simulator has 2.5, this task 1.0"):
+            for _ in range(200):  # the republished description reaches the env within a few steps
+                env.reset(s0)
+                env.step(np.zeros((1, 1)))
+    finally:
+        env.close()
+    env2 = RosEnv(g.context, "/rt", new, timeout=10.0)
+    try:
+        env2.wait_ready()
+        env2.reset(s0)
+        assert np.array_equal(env2.step(np.ones((1, 1))), new.step(s0, np.ones((1, 1))))
+    finally:
+        env2.close()

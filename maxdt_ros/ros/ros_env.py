@@ -74,23 +74,28 @@ def _normalise_ns(namespace: str) -> str:
 
 
 def compare_description(system: System, desc: dict) -> list[str]:
-    """Differences between a simulator's ``description`` and the local system (empty: same task)."""
+    """Differences between a simulator's ``description`` and the local system (empty: same task),
+    each naming both values: ``parameter mass: the simulator has 1.0, this task 2.0``."""
     diffs = []
+
+    def both(what, theirs, mine) -> str:
+        return f"{what}: the simulator has {theirs!r}, this task {mine!r}"
+
     if desc.get("system") != system.name:
-        diffs.append(f"system {desc.get('system')!r} != {system.name!r}")
+        diffs.append(both("system", desc.get("system"), system.name))
         return diffs
     if list(desc.get("state_names", [])) != list(system.state_names):
-        diffs.append(f"state_names {desc.get('state_names')} != {list(system.state_names)}")
+        diffs.append(both("state_names", desc.get("state_names"), list(system.state_names)))
     for key, mine in (("dt", system.dt), ("substeps", system.substeps)):
         if key in desc and float(desc[key]) != float(mine):
-            diffs.append(f"{key} {desc[key]!r} != {mine!r}")
+            diffs.append(both(key, desc[key], mine))
     theirs = desc.get("parameters", {})
     for name, value in system.params.items():
         if name in theirs and float(theirs[name]) != float(value):
-            diffs.append(f"parameter {name} {theirs[name]!r} != {value!r}")
+            diffs.append(both(f"parameter {name}", float(theirs[name]), float(value)))
     if "action_limit" in desc and not np.array_equal(np.asarray(desc["action_limit"], dtype=float),
                                                      system.action_limit):
-        diffs.append(f"action_limit {desc['action_limit']} != {system.action_limit.tolist()}")
+        diffs.append(both("action_limit", desc["action_limit"], system.action_limit.tolist()))
     return diffs
 
 
@@ -292,6 +297,11 @@ class RosEnv:
                 self.description = None
                 raise SimulatorRestarted(f"{self._where()} was restarted (new instance {desc.get('instance')}): "
                                          f"the episode in flight is lost")
+            # the same instance, republished: its physical parameters were changed (ros2 param set)
+            diffs = compare_description(self.system, desc)
+            if diffs:
+                raise SimulatorMismatch(f"{self._where()} changed its parameters at run time and now simulates "
+                                        f"another task than {self.system.name!r}: " + "; ".join(diffs))
 
     def recover(self, exc: Exception, attempt: int) -> bool:
         """After :class:`SimulatorTimeout` or :class:`SimulatorRestarted`: wait until the simulator

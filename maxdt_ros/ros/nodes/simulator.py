@@ -31,6 +31,12 @@ command (same episode, step and actions) re-publishes the last state without int
 client may retransmit after a lost first message). Anything else is rejected: an error is logged,
 ``rejected_commands`` in ``diagnostics`` goes up, and the node keeps running.
 
+Parameters: ``params.<name>`` (the physical parameters) change at run time (``ros2 param set``):
+the new value is validated by building the system with it (a bad one is refused with the reason)
+and applied at the next reset (lock-step) or tick (free-run), when ``description`` is published
+again (a learner driving it then stops with SimulatorMismatch, naming both values). Every other
+parameter is read-only (its description says so): restart the node to change it.
+
 The lock-step path (command, reset) runs in a wait-set loop in the main thread (see
 :mod:`maxdt_ros.ros.waitset`); everything else (parameter services, ...) is spun by an executor
 in a second thread.
@@ -50,7 +56,7 @@ import numpy as np
 import dataclasses
 import re
 
-from ..params import READ_ONLY_NOTE, Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
+from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
 from . import BackgroundSpin, lazy_node
 
 NODE_NAME = "simulator"
@@ -79,6 +85,10 @@ PARAMETERS = [
     Param("diagnostics_rate", 1.0, "float", "diagnostics (JSON) and /diagnostics (DiagnosticArray) are published "
           "this often, and at once on a reset or a rejection", positive),
 ]
+
+#: how the physical parameters' descriptions end (``ros2 param describe``)
+RUNTIME_NOTE = ("changeable at run time (ros2 param set): validated, a bad value is refused with the reason; "
+                "applied at the next reset (lock-step) or tick (free-run)")
 
 #: parameters whose unset default is the system's own value (declared once the system is known)
 _SYSTEM_DEFAULTS = {"action_limit": "default_action_limit", "start_spread": "default_start_spread"}
@@ -181,6 +191,8 @@ def _make_node_class():
                     raise ParameterError(f"parameter 'params.{m.group(1)}': {exc}") from None
                 raise ParameterError(f"invalid system parameters: {exc}") from None
             self.p = p
+            self._overrides = overrides
+            self._pending = None  # (overrides, system) of an accepted `param set`, applied at the next reset
             self.mode = p["mode"]
             sys_ = self.system
             self._m, self._k = sys_.state_dim, sys_.action_dim
@@ -230,6 +242,7 @@ def _make_node_class():
             self._publish_diagnostics()
             # steady diagnostics (a reset or a rejection also publishes at once): never stale
             self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
+            self.add_on_set_parameters_callback(self._on_set_parameters)
             self._spin = None  # the executor thread of run()
             self.get_logger().info(
                 f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
@@ -252,15 +265,52 @@ def _make_node_class():
                 raise ParameterError(f"parameter 'params.{unknown[0]}': {system} has no parameter {unknown[0]!r}; "
                                      f"known: {', '.join(defaults)}")
             for name, default in defaults.items():
-                desc = ParameterDescriptor(description=f"{system} physical parameter {name} (default {default:g}; "
-                                                       f"{READ_ONLY_NOTE})",
-                                           read_only=True, dynamic_typing=True)
+                desc = ParameterDescriptor(description=f"{system} physical parameter {name} (default {default:g}); "
+                                                       f"{RUNTIME_NOTE}",
+                                           read_only=False, dynamic_typing=True)
                 value = self.declare_parameter(f"params.{name}", float(default), desc).value
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
                     raise ParameterError(f"parameter 'params.{name}': expected a number, got {value!r}")
                 if float(value) != float(default):
                     given[name] = float(value)
             return given
+
+        def _on_set_parameters(self, params):
+            """``ros2 param set`` of ``params.<name>``: validated by building the system with the
+            new values (a bad value is refused with the reason); applied at the next reset
+            (lock-step) or tick (free-run), when the description is published again."""
+            from rcl_interfaces.msg import SetParametersResult
+
+            physical = [prm for prm in params if prm.name.startswith("params.")]
+            if not physical:
+                return SetParametersResult(successful=True)
+            with self._lock:
+                pending = dict(self._overrides if self._pending is None else self._pending[0])
+            for prm in physical:
+                value = prm.value
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    return SetParametersResult(successful=False,
+                                               reason=f"parameter '{prm.name}': expected a number, got {value!r}")
+                pending[prm.name[len("params."):]] = float(value)
+            try:
+                system = make_system(self.system.name, params=pending, **_system_kwargs(self.p))
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=f"parameter '{physical[0].name}': {exc}")
+            with self._lock:
+                self._pending = (pending, system)
+            when = "at the next reset" if self.mode == "lockstep" else "at the next tick"
+            self.get_logger().info(f"{', '.join(f'{prm.name} = {prm.value!r}' for prm in physical)}: applied {when}")
+            return SetParametersResult(successful=True)
+
+        def _apply_pending(self) -> None:
+            """Switch to the system of the last accepted parameter change (under ``self._lock``)."""
+            if self._pending is None:
+                return
+            self._overrides, self.system = self._pending
+            self._pending = None
+            self._desc_pub.publish(String(data=json.dumps({**describe(self.system, self.mode, self.p["batch_size"]),
+                                                           "instance": self.instance})))
+            self.get_logger().info(f"physical parameters now {self.system.params}")
 
         # ----------------------------------------------------------------- outputs
 
@@ -354,6 +404,7 @@ def _make_node_class():
 
         def _on_reset(self, request, response):
             with self._lock:
+                self._apply_pending()
                 try:
                     states = request_to_states(request, self._m)
                     states = self.system.check_states(states)
@@ -464,6 +515,7 @@ def _make_node_class():
 
         def _tick(self) -> None:
             with self._lock:
+                self._apply_pending()
                 if self._last_actions.shape[0] != self._states.shape[0]:
                     self._last_actions = np.zeros((self._states.shape[0], self._k))
                 try:
