@@ -79,6 +79,47 @@ def test_published_chi_s_equals_the_cores_and_realigns_on_a_newer_batch(graph):
     assert d["target_iteration"] == 1 and d["source_traces"] == 6
 
 
+def test_alignment_node_runs_the_named_aligner_with_its_params(graph):
+    """aligner + aligner_params (YAML) reach the core, with the traces' actions: the same mapping."""
+    g = graph
+    ssys, tsys = make_system("mass_spring_damper"), make_system("mass_spring_damper", params={"mass": 2.0})
+    rng = np.random.default_rng(8)
+    src = sample_traces(InProcessEnv(ssys), lqr_policy(ssys, 1.0), 6, rng, 30)
+    tgt = sample_traces(InProcessEnv(tsys), LinearGaussianPolicy.random(2, 1, 1.0, rng), 4, rng, 25)
+    cfg = TransferConfig(n_source=6, n_target=4, aligner={"name": "dynamics", "region": 3.0})
+    expected = learn_mapping(src, tgt, cfg, ssys, tsys)
+    got = g.subscribe(MappingMsg, "/ald/chi_s", qos.LATCHED)
+    g.start("alignment", namespace="/ald", parameters={
+        "source_topic": "/sd/trajectories", "target_topic": "/td/trajectories", "output_topic": "/ald/chi_s",
+        "n_source": 6, "n_target": 4, "aligner": "dynamics", "aligner_params": "{region: 3.0}"})
+    spub = g.node.create_publisher(type(trajectories_to_msg(src)), "/sd/trajectories", qos.TRAJECTORIES)
+    tpub = g.node.create_publisher(type(trajectories_to_msg(src)), "/td/trajectories", qos.TRAJECTORIES)
+    g.wait_until(lambda: g.node.count_subscribers("/sd/trajectories") and g.node.count_subscribers("/td/trajectories"),
+                 30, "the alignment node's subscriptions")
+    spub.publish(trajectories_to_msg(src, domain="source", system=ssys.name))
+    tpub.publish(trajectories_to_msg(tgt, domain="target", system=tsys.name))
+    msg = g.wait_until(lambda: got[-1] if got else None, 60, "a mapping on /ald/chi_s")
+    assert msg.aligner == "dynamics"
+    assert msg_to_mapping(msg) == expected  # arrays bit-exact, metadata (aligner_params, scores) included
+    assert msg_to_mapping(msg).metadata["aligner_params"] == {"region": 3.0}
+
+
+def test_alignment_node_publishes_a_given_mapping_file(graph, tmp_path):
+    from maxdt_ros.core.align._linear import mapping_from_chi
+
+    g = graph
+    m = mapping_from_chi(np.array([[0.0, 0.0], [0.0, 0.0], [0.1, 0.0], [0.0, 0.2]]),
+                         {"aligner": "oracle", "source_domain": "mass_spring_damper", "target_domain": "cart_pole"})
+    m.save(tmp_path / "oracle.npz")
+    got = g.subscribe(MappingMsg, "/alf/chi_s", qos.LATCHED)
+    g.start("alignment", namespace="/alf", parameters={
+        "output_topic": "/alf/chi_s", "mapping_file": str(tmp_path / "oracle.npz"), "exit_after": 0})
+    msg = g.wait_until(lambda: got[-1] if got else None, 60, "the given mapping on /alf/chi_s")
+    assert msg.aligner == "oracle" and msg_to_mapping(msg) == m
+    d = g.wait_json("/alf/diagnostics", lambda d: d["published"] == 1)
+    assert d["source_traces"] == 0  # nothing aligned, nothing subscribed
+
+
 # ------------------------------------------------------------------------------- orchestrator
 
 

@@ -15,6 +15,15 @@ reads the first n traces at start-up, does not subscribe to the topic, and align
 other domain (a bag too, or live) holds enough. A missing, corrupt or unsuitable bag stops the node
 at start-up with an error naming the file (exit code 2).
 
+**Aligner**: ``aligner`` names one of :func:`maxdt_ros.core.align.aligner_names` (``uma``, the
+paper's, by default; ``dynamics``, ``gw``, ``anchored``) and ``aligner_params`` its parameters as
+a JSON or YAML mapping string (e.g. ``'{mode: feasible}'``); for ``uma`` the k, mu, d, ... parameters
+below apply as well. The traces' actions reach the aligner (``dynamics`` needs them).
+
+**From a file**: ``mapping_file`` names an :class:`~maxdt_ros.core.mapping.InterStateMapping`
+``.npz`` (``maxdt align --out``, ``InterStateMapping.save``): the node publishes it at start-up,
+latched, and neither subscribes nor aligns (a reference mapping, or one learned offline).
+
 The node keeps, per domain, the traces of the highest ``iteration`` it has seen (a batch with a
 lower iteration is ignored; identical batches are de-duplicated). When both domains hold at least
 ``n_source`` / ``n_target`` traces, it runs the core's lines 1-2 of Algorithm 1
@@ -67,6 +76,9 @@ PARAMETERS = [
     Param("center", False, "bool", "centre each domain's points first (affine chi_S)"),
     Param("stride", 1, "int", "keep every stride-th state of each trace", lambda v: None if v >= 1
           else "must be >= 1"),
+    Param("aligner", "uma", "str", "aligner of core.align (uma, dynamics, gw, anchored)"),
+    Param("aligner_params", "", "str", "the aligner's parameters as a JSON/YAML mapping string; empty: defaults"),
+    Param("mapping_file", "", "str", "publish this InterStateMapping .npz instead of aligning"),
     Param("max_wait", 0.0, "float", "seconds to wait for enough traces before failing; 0 = forever", nonnegative),
     Param("exit_after", 0, "int", "exit (code 0) after publishing this many mappings; 0 = keep running",
           lambda v: None if v >= 0 else "must be >= 0"),
@@ -75,14 +87,35 @@ PARAMETERS = [
 
 def transfer_config(p: dict):
     """The TransferConfig of the alignment parameters (only the fields lines 1-2 use)."""
+    from ...core.align import aligner_names
     from ...core.transfer import TransferConfig
 
+    if p["aligner"] not in aligner_names():
+        raise ParameterError(f"parameter 'aligner' = {p['aligner']!r}: unknown; known: {', '.join(aligner_names())}")
+    params = aligner_params(p["aligner_params"])
     try:
         return TransferConfig(n_source=p["n_source"], n_target=p["n_target"], k=p["k"], mu=p["mu"],
                               d=p["d"] or None, graph=p["graph"], top_q=p["top_q"] or None, scale=p["scale"],
-                              constraint=p["constraint"], center=p["center"], stride=p["stride"])
+                              constraint=p["constraint"], center=p["center"], stride=p["stride"],
+                              aligner={**params, "name": p["aligner"]})
     except ValueError as exc:
         raise ParameterError(f"invalid alignment parameters: {exc}") from None
+
+
+def aligner_params(text: str) -> dict:
+    """The ``aligner_params`` string (JSON or YAML flow mapping) as a dict; empty: {}."""
+    if not text.strip():
+        return {}
+    import yaml
+
+    try:
+        value = yaml.safe_load(text)  # YAML is a superset of JSON
+    except yaml.YAMLError as exc:
+        raise ParameterError(f"parameter 'aligner_params' = {text!r}: not JSON/YAML ({exc})") from None
+    if not isinstance(value, dict) or "name" in value:
+        raise ParameterError(f"parameter 'aligner_params' = {text!r}: expected a mapping of parameters "
+                             f"(the name goes in 'aligner')")
+    return value
 
 
 class _Domain:
@@ -92,6 +125,7 @@ class _Domain:
         self.name = name
         self.iteration = -1
         self.states: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
         self.seen: set[str] = set()
         self.system = ""
         self.state_names: list[str] = []
@@ -106,19 +140,26 @@ class _Domain:
             return f"ignored (iteration {data.iteration} < current {self.iteration})"
         digest = hashlib.sha1(data.states.tobytes()).hexdigest() + f"-{data.iteration}"
         if data.iteration > self.iteration:
-            self.iteration, self.states, self.seen = data.iteration, [], set()
+            self.iteration, self.states, self.actions, self.seen = data.iteration, [], [], set()
         if digest in self.seen:
             return "ignored (duplicate)"
         if self.states and data.states.shape[1:] != self.states[0].shape[1:]:
             return f"ignored (shape {data.states.shape[1:]} differs from {self.states[0].shape[1:]})"
         self.seen.add(digest)
         self.states.append(data.states)
+        self.actions.append(data.actions)
         self.system = data.system or self.system
         self.state_names = data.state_names or self.state_names
         return f"held ({self.count} traces of iteration {self.iteration})"
 
-    def first(self, n: int) -> np.ndarray:
-        return np.concatenate(self.states, axis=0)[:n]
+    def first(self, n: int):
+        """The first ``n`` traces, with their actions when every batch has the same action width."""
+        from ...core.align import Traces
+
+        states = np.concatenate(self.states, axis=0)[:n]
+        if len({a.shape[1:] for a in self.actions}) == 1:
+            return Traces(states, np.concatenate(self.actions, axis=0)[:n])
+        return Traces(states)
 
     def load_bag(self, path: str, role: str, topic: str, n: int, system: str) -> str:
         """Hold the first ``n`` traces of a bag (all of them, whatever their iterations)."""
@@ -126,7 +167,7 @@ class _Domain:
 
         tr = read_traces(path, role or None, topic=topic or None, system=system or None, max_traces=n)
         self.iteration = int(tr.iterations.max())
-        self.states, self.seen = [tr.states], {f"bag:{path}"}
+        self.states, self.actions, self.seen = [tr.states], [tr.actions], {f"bag:{path}"}
         self.system, self.state_names = tr.system, list(tr.state_names)
         dup = f", {tr.duplicates} duplicate batches skipped" if tr.duplicates else ""
         return (f"{tr.n} {self.name} traces ({tr.system}, role {tr.role or 'any'}, H={tr.horizon}) from "
@@ -157,8 +198,16 @@ def _make_node_class():
             self.domains = {"source": _Domain("source"), "target": _Domain("target")}
             from ...bags import BagError
 
+            self.given = None
+            if p["mapping_file"]:
+                from ...core.mapping import InterStateMapping
+
+                try:
+                    self.given = InterStateMapping.load(p["mapping_file"])
+                except (OSError, ValueError) as exc:
+                    raise ParameterError(f"parameter 'mapping_file' = {p['mapping_file']!r}: {exc}") from None
             for key in ("source", "target"):
-                if p[f"{key}_bag"]:
+                if p[f"{key}_bag"] and self.given is None:
                     try:
                         what = self.domains[key].load_bag(p[f"{key}_bag"], p[f"{key}_bag_role"],
                                                           p[f"{key}_bag_topic"], p[f"n_{key}"], p[f"{key}_system"])
@@ -175,6 +224,13 @@ def _make_node_class():
             self.started = time.monotonic()
             self._pub = self.create_publisher(MappingMsg, p["output_topic"], qos.LATCHED)
             self._diag = self.create_publisher(String, "diagnostics", qos.LATCHED)
+            if self.given is not None:
+                self._pub.publish(mapping_to_msg(self.given, stamp=self.get_clock().now().to_msg()))
+                self.published = 1
+                self._publish_diagnostics()
+                self.get_logger().info(f"published chi_S from {p['mapping_file']} ({self.given!r}, aligner "
+                                       f"{self.given.metadata.get('aligner', '?')}) on {p['output_topic']}")
+                return
             for key in ("source", "target"):
                 if not p[f"{key}_bag"]:
                     self.create_subscription(TrajectoryBatch, p[f"{key}_topic"],
@@ -233,7 +289,7 @@ def _make_node_class():
                 tsys = make_system(self.p["target_system"] or tgt.system)
                 t0 = time.perf_counter()
                 mapping = learn_mapping(src.first(self.p["n_source"]), tgt.first(self.p["n_target"]), self.cfg,
-                                        ssys, tsys)
+                                        ssys, tsys)  # π*_S is not known here: dynamics fits its closed loop
                 seconds = time.perf_counter() - t0
             except ValueError as exc:
                 self.last_error = f"alignment failed: {exc}"
@@ -244,7 +300,8 @@ def _make_node_class():
             self._pub.publish(msg)
             self.published += 1
             self.get_logger().info(
-                f"published chi_S #{self.published} ({tsys.state_dim}x{ssys.state_dim}, d={mapping.latent_dim}, "
+                f"published chi_S #{self.published} ({tsys.state_dim}x{ssys.state_dim}, aligner "
+                f"{mapping.metadata.get('aligner')}, d={mapping.latent_dim}, "
                 f"Procrustes {mapping.metadata.get('procrustes', float('nan')):.4g}) from "
                 f"{mapping.metadata.get('n_source')} source and {mapping.metadata.get('n_target')} target points "
                 f"in {seconds:.2f} s")
