@@ -47,6 +47,20 @@ def _transfer_config(args):
             data[key] = v
     if args.center is not None:
         data["center"] = args.center
+    if args.aligner or args.aligner_params:
+        spec = data.get("aligner") or {"name": "uma"}
+        spec = {"name": spec} if isinstance(spec, str) else dict(spec)
+        if args.aligner and args.aligner != spec.get("name"):
+            spec = {"name": args.aligner}  # another aligner: the file's parameters were for its own
+        if args.aligner_params:
+            import yaml  # YAML is a superset of JSON
+
+            extra = yaml.safe_load(args.aligner_params)
+            if not isinstance(extra, dict) or "name" in extra:
+                raise ValueError(f"--aligner-params {args.aligner_params!r}: expected a mapping of parameters "
+                                 f"(the name goes in --aligner)")
+            spec.update(extra)
+        data["aligner"] = spec
     return from_dict(TransferConfig, data, "transfer") if data else TransferConfig()
 
 
@@ -92,6 +106,7 @@ def align_from_bags(source_bag, target_bag, cfg=None, *, source_role=None, targe
     of the same arrays. Errors are :class:`maxdt_ros.bags.BagError` naming the bag.
     """
     from .bags import BagError, read_traces
+    from .core.align import Traces
     from .core.transfer import TransferConfig, learn_mapping
 
     cfg = cfg or TransferConfig()
@@ -101,7 +116,7 @@ def align_from_bags(source_bag, target_bag, cfg=None, *, source_role=None, targe
     _check_points(src, cfg, "source")
     _check_points(tgt, cfg, "target")
     try:
-        mapping = learn_mapping(src.states, tgt.states, cfg, s_sys, t_sys)
+        mapping = learn_mapping(Traces(src.states, src.actions), Traces(tgt.states, tgt.actions), cfg, s_sys, t_sys)
     except ValueError as exc:
         raise BagError(f"aligning {src.path} ({src.n} traces) with {tgt.path} ({tgt.n} traces): {exc}") from None
     mapping.metadata.update({
@@ -126,11 +141,12 @@ def _cmd_align(args) -> int:
     meta = mapping.metadata
     score = float(meta.get("procrustes", float("nan")))
     print(f"mapping {src.system} ({src.n} traces, {src.role or 'any role'}) -> {tgt.system} ({tgt.n} traces, "
-          f"{tgt.role or 'any role'}): k = {cfg.k}, mu = {cfg.mu:g}, d = {meta.get('d')}; "
+          f"{tgt.role or 'any role'}): aligner {meta.get('aligner')}, d = {meta.get('d')}; "
           f"Procrustes score {score:.6g}; written to {out}")
     print(json.dumps({"mapping": str(out), "procrustes": score, "source_bag": src.path, "target_bag": tgt.path,
                       "source_system": src.system, "target_system": tgt.system, "source_traces": src.n,
-                      "target_traces": tgt.n, "k": cfg.k, "mu": cfg.mu, "d": meta.get("d"),
+                      "target_traces": tgt.n, "aligner": meta.get("aligner"),
+                      "aligner_params": meta.get("aligner_params"), "k": cfg.k, "mu": cfg.mu, "d": meta.get("d"),
                       "chi_s": mapping.chi_s.tolist()}))
     return 0
 
@@ -151,6 +167,9 @@ def register_align(sub) -> None:
         s.add_argument(f"--{side}-topic", help=f"only this {side} topic (default: every TrajectoryBatch topic)")
         s.add_argument(f"--n-{side}", type=int, help=f"use the first N {side} traces (default: all selected)")
         s.add_argument(f"--{side}-system", help=f"the {side} system, if the bag's messages do not name it")
+    s.add_argument("--aligner", help="aligner of core.align: uma (the paper's, default), dynamics, gw, anchored")
+    s.add_argument("--aligner-params", dest="aligner_params",
+                   help="the aligner's parameters as a JSON/YAML mapping, e.g. '{mode: feasible}'")
     s.add_argument("--k", type=int, help="nearest neighbours of the local geometry (default 4)")
     s.add_argument("--mu", type=float, help="weight of the cross-domain similarity (default 1)")
     s.add_argument("--d", type=int, help="latent dimension (default: min(m_S, m_T))")

@@ -20,6 +20,7 @@ pytest.importorskip("rosbags", reason="rosbags is not installed")
 from maxdt_ros import bags  # noqa: E402
 from maxdt_ros.cli import main  # noqa: E402
 from maxdt_ros.core.env import InProcessEnv  # noqa: E402
+from maxdt_ros.core.align import Traces  # noqa: E402
 from maxdt_ros.core.mapping import InterStateMapping  # noqa: E402
 from maxdt_ros.core.policy import LinearGaussianPolicy  # noqa: E402
 from maxdt_ros.core.systems import make_system  # noqa: E402
@@ -177,6 +178,26 @@ def test_writer_refuses_an_existing_bag(tmp_path):
 
 
 # --------------------------------------------------------------------------- maxdt align
+
+
+def test_align_with_another_aligner_keeps_its_metadata(tmp_path, capsys):
+    """maxdt align --aligner dynamics: the bags' actions reach it; the .npz says how it was made."""
+    src = _batches("cart_pole", 2, 5, 20, 3, domain="source", role="source_optimal")
+    tgt = _batches("cart_pole", 2, 4, 20, 4, domain="target", role="target_random")
+    bags.write_traces(tmp_path / "src", src, topic="/source/trajectories")
+    bags.write_traces(tmp_path / "tgt", tgt, topic="/target/trajectories")
+    out = tmp_path / "chi.npz"
+    rc = main(["align", "--source-bag", str(tmp_path / "src"), "--target-bag", str(tmp_path / "tgt"),
+               "--out", str(out), "--aligner", "dynamics", "--aligner-params", '{"region": null}'])
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and line["aligner"] == "dynamics" and line["aligner_params"] == {"region": None}
+    got = InterStateMapping.load(out)
+    cfg = TransferConfig(aligner={"name": "dynamics", "region": None})
+    cat = lambda bs, k: np.concatenate([b[k] for b in bs])  # noqa: E731
+    ref = learn_mapping(Traces(cat(src, "states"), cat(src, "actions")), Traces(cat(tgt, "states"), cat(tgt, "actions")),
+                        cfg, make_system("cart_pole"), make_system("cart_pole"))
+    np.testing.assert_array_equal(got.chi_s, ref.chi_s)
+    assert got.metadata["aligner"] == "dynamics" and got.metadata["mode"] == "intertwine"
 
 
 def test_align_from_bags_equals_learn_mapping_on_the_same_arrays(tmp_path, capsys):
