@@ -11,7 +11,9 @@ class MassSpringDamper(System):
     """A mass on a spring with viscous damping, pushed by one force.
 
     Defaults are textbook-sized values (M = 1 kg, K = 1 N/m, b = 0.5 N s/m): an under-damped
-    oscillator with a period near 2π s, so a 10 s episode shows its dynamics.
+    oscillator with a period near 2π s (6.4 s), so the default 5 s episode (100 steps of 0.05 s)
+    shows most of one period. A goal other than x = 0 needs a holding force F = K x, which
+    :func:`maxdt_ros.core.lqr.lqr` adds as feed-forward.
     """
 
     name = "mass_spring_damper"
