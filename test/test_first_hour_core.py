@@ -63,3 +63,21 @@ def test_mass_spring_damper_docstring_says_its_episode():
     cls = SYSTEMS["mass_spring_damper"]
     seconds = cls.default_dt * cls.default_horizon
     assert f"default {seconds:g} s episode" in cls.__doc__
+
+
+def test_policy_parameters_documents_the_roles_sent():
+    """PolicyParameters.msg names every role a learner puts in it (item 14)."""
+    import re
+    from pathlib import Path
+
+    from maxdt_ros.ros.nodes.learner import PARAMETERS
+
+    repo = Path(__file__).resolve().parents[1]
+    msg = (repo / "msg_defs" / "msg" / "PolicyParameters.msg").read_text()
+    line = next(ln for ln in msg.splitlines() if ln.startswith("string role"))
+    documented = set(re.findall(r"[a-z_]+", line.split("#", 1)[1]))
+    learner = (repo / "maxdt_ros" / "ros" / "nodes" / "learner.py").read_text()
+    literal = set(re.findall(r'policy_to_msg\([^)]*role="([a-z_]+)"', learner))
+    role_param = next(p for p in PARAMETERS if p.name == "role")
+    sent = literal | {r for r in ("source", "target", "baseline") if role_param.check(r) is None}
+    assert literal == {"source_optimal"} and documented == sent, (documented, sent)

@@ -205,8 +205,9 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
             # SIGINT/SIGTERM shut the context down while the node was still being built (an
             # executor or guard condition then fails to initialise): an interruption, not a failure
             _quiet_unraisable()
-            print(f"{prog}: ROS shut down during start-up ({type(exc).__name__}): exiting", file=sys.stderr,
-                  flush=True)
+            when = "during start-up" if node is None else "while running"
+            print(f"{prog}: ROS shut down (SIGINT, SIGTERM or shutdown) {when} ({type(exc).__name__}): exiting",
+                  file=sys.stderr, flush=True)
             rc = EXIT_OK
         else:
             print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)

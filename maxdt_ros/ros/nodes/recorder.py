@@ -13,7 +13,10 @@ publisher shows up (``get_topic_names_and_types``), failing after ``discovery_ti
 (the run's trajectories, states, commands, mapping, policy and progress). The subscription QoS
 follows the publishers present when subscribing (transient-local if they all are, so latched and
 trajectory histories are recorded too; best-effort if any is), else reliable + volatile (or
-transient-local for the topics in ``transient_local_topics``).
+transient-local for the topics in ``transient_local_topics``). A recorder started after the
+publishers gets, of each latched topic, only what the publisher still keeps (ROS semantics): the
+last message of a depth-1 topic (``policy``, ``chi_s``), the last 100 of ``trajectories``,
+``rollouts`` and ``progress``; start it first (``maxdt run --record`` does) to record everything.
 
 Flush and crash policy (see :class:`maxdt_ros.bags.BagWriter`): the bag is a rosbag2 split bag,
 one storage file per flush; a flush happens every ``flush_period`` seconds and every

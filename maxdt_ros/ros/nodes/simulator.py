@@ -493,6 +493,14 @@ def _make_node_class():
                         request, header = req_hdr
                         response = self._on_reset(request, Reset.Response())
                         self._reset_srv.send_response(response, header)
+            except ExternalShutdownException:
+                raise
+            except Exception:
+                # SIGINT shuts the context down under a wait or a take (rcl then raises RCLError):
+                # that is the shutdown, not a failure of the node
+                if not ok():
+                    raise ExternalShutdownException() from None
+                raise
             finally:
                 waiter.destroy()
 
