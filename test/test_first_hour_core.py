@@ -81,3 +81,15 @@ def test_policy_parameters_documents_the_roles_sent():
     role_param = next(p for p in PARAMETERS if p.name == "role")
     sent = literal | {r for r in ("source", "target", "baseline") if role_param.check(r) is None}
     assert literal == {"source_optimal"} and documented == sent, (documented, sent)
+
+
+def test_results_file_template_gives_each_run_its_own_file(monkeypatch):
+    import os
+
+    from maxdt_ros.ros.params import expand_path
+
+    a = expand_path("maxdt_results/{role}-{time}-{pid}.json", role="target")
+    assert a.startswith("maxdt_results/target-") and a.endswith(f"-{os.getpid()}.json") and "{" not in a
+    assert expand_path("/x/{node}.json", node="/target/learner") == "/x/target_learner.json"
+    assert expand_path("") == "" and expand_path("plain.json") == "plain.json"
+    assert expand_path("~/r.json") == os.path.expanduser("~/r.json")

@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 import re
 import shlex
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 from ros_util import graph  # noqa: F401  (fixture)
@@ -59,3 +61,31 @@ def test_readme_hand_started_graph_finishes(graph, tmp_path):
         assert res["status"] == "done" and res["role"] == role and res["scenario"] == "sm_to_sm"
     align_log = procs["/alignment"].log_text()
     assert "published chi_S #1" in align_log
+
+
+def test_a_mismatched_simulator_is_an_error_naming_both_values(graph):
+    """The issue's first try: the README's old cart-pole target simulator with learner.yaml (a
+    mass-spring-damper scenario): the learner exits 1 with an ERROR naming both values."""
+    g = graph
+    g.start("simulator", namespace="/target_sim", params_file=REPO / "config" / "simulator_cart_pole.yaml")
+    learner = g.start("learner", namespace="/target", params_file=REPO / "config" / "learner.yaml",
+                      parameters={"results_file": ""})
+    assert learner.proc.wait(timeout=120) == 1, learner.log_text()
+    log = learner.log_text()
+    assert "[ERROR]" in log and "SimulatorMismatch" in log
+    assert "system: the simulator has 'cart_pole', this task 'mass_spring_damper'" in log
+
+
+def test_a_waiting_alignment_node_says_what_it_waits_for(graph):
+    g = graph
+    proc = g.start("alignment", namespace="/alignment", params_file=REPO / "config" / "alignment.yaml")
+    needle = "still waiting for enough traces to align: 0/8 source traces on /source/trajectories, 0/4 target"
+    deadline = time.monotonic() + 40
+    while needle not in proc.log_text():
+        assert time.monotonic() < deadline, proc.log_text()
+        assert proc.alive(), proc.log_text()
+        try:
+            proc.proc.wait(timeout=0.1)  # wakes at once if it exits; never a blind sleep
+        except subprocess.TimeoutExpired:
+            pass
+    assert "[WARN]" in proc.log_text()
