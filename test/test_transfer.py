@@ -165,11 +165,18 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
             assert (out / f).stat().st_size > 0, f
     r0, r1 = (json.loads((o / "results.json").read_text()) for o in outs)
     assert set(r0["scenarios"]) == {"sm_to_sm", "sm_to_cp"}
+    rows = ("random", "zero", "budget_matched", "control", "uma", "oracle", "ideal")
     for name, s in r0["scenarios"].items():
-        for key in ("jumpstart", "auc_ratio", "final", "gap_closed", "seeds"):
-            assert key in s
-        assert s["jumpstart"] == r1["scenarios"][name]["jumpstart"]
-        assert s["final"] == r1["scenarios"][name]["final"]
+        assert tuple(s["rows"]) == rows
+        for row in rows:
+            r = s["rows"][row]
+            for key in ("start", "final", "success_rate", "log_cost_ratio", "episodes_to_2x"):
+                assert key in r, (row, key)
+            assert {"mean", "ci95", "median", "n"} <= set(r["episodes_to_2x"])
+        assert set(s["comparisons"]) == {"uma", "oracle", "ideal"}
+        assert {"vs_control", "realised_fraction"} <= set(s["comparisons"]["oracle"])
+        assert s["rows"] == r1["scenarios"][name]["rows"] or _same_but_time(s["rows"], r1["scenarios"][name]["rows"])
+    assert "/" not in r0["command"].split()[0] and str(tmp_path) not in r0["command"]
     assert (outs[0] / "curves.csv").read_text() == (outs[1] / "curves.csv").read_text()
     # the README's table and figures regenerate from the files alone
     from maxdt_ros.experiments.plots import replot
@@ -178,7 +185,12 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
     (outs[0] / "same_domain.png").unlink()
     assert {p.name for p in replot(outs[0])} == {"same_domain.png", "cross_domain.png"}
     table = results_table(outs[0] / "results.json")
-    assert table.count("\n| sm_to_") == 2 and "gap closed" in table
+    assert table.count("**sm_to_") == 2 and table.count("\n| oracle |") == 2 and "vs control" in table
+
+
+def _same_but_time(a: dict, b: dict) -> bool:
+    strip = lambda d: {row: {k: v for k, v in r.items() if k not in ("wall_time", "align_time")} for row, r in d.items()}
+    return strip(a) == strip(b)
 
 
 def test_scenario_with_a_source_bag_equals_the_live_run(tmp_path, monkeypatch):
@@ -199,8 +211,8 @@ def test_scenario_with_a_source_bag_equals_the_live_run(tmp_path, monkeypatch):
                                  domain="source", role="source_optimal", state_names=ssys.state_names)])
     live = run_seed(sc, seed, pi_s)
     offline = run_seed(load_scenario("sm_to_sm", quick=True, overrides={"source_bag": str(bag)}), seed, pi_s)
-    assert offline["transfer"] == live["transfer"]
-    assert offline["procrustes"] == live["procrustes"]
+    assert offline["rows"]["uma"]["curve"] == live["rows"]["uma"]["curve"]
+    assert offline["rows"]["uma"]["mapping"] == live["rows"]["uma"]["mapping"]
     with pytest.raises(ValueError, match="no_such_bag"):
         run_seed(load_scenario("sm_to_sm", quick=True, overrides={"source_bag": str(tmp_path / "no_such_bag")}),
                  seed, pi_s)

@@ -31,19 +31,22 @@ transfer:
 # reasoning about the two systems, not on results.
 oracle:
   pairs:
-    - [x, x, spread]
-    - [x_dot, x_dot, spread]
-    - [theta, theta1, spread]
-    - [theta, theta2, spread]
-    - [theta, theta3, spread]
-    - [theta_dot, theta1_dot, spread]
-    - [theta_dot, theta2_dot, spread]
-    - [theta_dot, theta3_dot, spread]
+    - [x, x, 0.25]
+    - [x_dot, x_dot, 0.5]
+    - [theta, theta1, 0.2]
+    - [theta, theta2, 0.2]
+    - [theta, theta3, 0.2]
+    - [theta_dot, theta1_dot, 0.4]
+    - [theta_dot, theta2_dot, 0.4]
+    - [theta_dot, theta3_dot, 0.4]
   reasons:
     cart: both carts are the same kind of body pushed by the same kind of force
     links: balancing an upright chain is, to first order, balancing one pole with its links in line,
       so every link angle (absolute, from vertical) follows the single pole's angle, every link rate its rate
-    scale: the ratio of the two coordinates' start spreads ("spread") maps the source start box onto the target's
+    scale: the ratio of the positions' start spreads (cart 0.05 / 0.2 m, angles 0.02 / 0.1 rad) maps the
+      source start box onto the target's. A reflected trajectory is indexed by steps, and a source step
+      (0.02 s) is 2 target steps (0.01 s), so each rate takes twice its position's factor and the reflected
+      rate is the time derivative of the reflected position
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 10
 quick:

@@ -23,6 +23,10 @@ transfer:
   init_repeats: 3
   sigma: 0.3
   random_scale: 0.5
+  # line 8 starts from θ = 0, not from the random θ: from a random θ (scale 0.5) even the ideal row
+  # (tracking the target's own LQR trajectories) ends at J(θ0) ≈ −49 (J* −0.011, success 0) within the
+  # budget, so no mapping could be seen (measured on seeds 1000-1001). The random row keeps the random θ.
+  init_start: zero
   # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
   init: {iterations: 10, rollouts: 60, step_size: 0.3}
   improve: {iterations: 40, rollouts: 50, step_size: 0.3}
@@ -30,16 +34,17 @@ transfer:
 # reasoning about the two systems, not on results. Target coordinates no pair names map to 0 (the goal).
 oracle:
   pairs:
-    - [theta, roll, spread]
-    - [theta_dot, roll_rate, spread]
-    - [theta, pitch, spread]
-    - [theta_dot, pitch_rate, spread]
+    - [theta, roll, 1.0]
+    - [theta_dot, roll_rate, 1.0]
+    - [theta, pitch, 1.0]
+    - [theta_dot, pitch_rate, 1.0]
   reasons:
     tilt: roll and pitch are the quadrotor's tilts, each driven back to level by a control torque as the
       pole's angle is by the cart force; their rates follow the pole's rate
     yaw: the cart-pole has no heading-like coordinate; yaw and its rate track the goal (0)
     cart: the cart position and velocity have no attitude counterpart and are not mapped
-    scale: the ratio of the two coordinates' start spreads ("spread") maps the source start box onto the target's
+    scale: 1 = the ratio of the angles' start spreads (0.1 rad / 0.1 rad); both systems step 0.02 s, so the
+      rates take the same factor and each reflected rate is the time derivative of the reflected angle
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:

@@ -26,6 +26,10 @@ transfer:
   init_repeats: 3
   sigma: 0.3
   random_scale: 0.5
+  # line 8 starts from θ = 0, not from the random θ: from a random θ (scale 0.5) even the ideal row
+  # (tracking the target's own LQR trajectories) ends at J(θ0) ≈ −49 (J* −0.011, success 0) within the
+  # budget, so no mapping could be seen (measured on seeds 1000-1001). The random row keeps the random θ.
+  init_start: zero
   # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
   init: {iterations: 10, rollouts: 60, step_size: 0.3}
   improve: {iterations: 40, rollouts: 50, step_size: 0.3}

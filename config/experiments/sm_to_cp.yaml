@@ -29,14 +29,17 @@ transfer:
 # reasoning about the two systems, not on results. Target coordinates no pair names map to 0 (the goal).
 oracle:
   pairs:
-    - [x, theta, spread]
-    - [x_dot, theta_dot, spread]
+    - [x, theta, 0.1]
+    - [x_dot, theta_dot, 0.25]
   reasons:
     x: the mass displacement is what the source controller drives to zero; in the cart-pole the
       coordinate that must be driven to zero first (or the pole falls) is the pole angle
     x_dot: its rate, likewise, is the pole's angular rate
     cart: the cart position and velocity have no source counterpart, so their reference is the goal (0)
-    scale: the ratio of the two coordinates' start spreads ("spread") maps the source start box onto the target's
+    scale: 0.1 = the pole angle's start spread over the mass position's (0.1 rad / 1 m), which maps the
+      source start box onto the target's. A reflected trajectory is indexed by steps, and a source step
+      (0.05 s) is 2.5 target steps (0.02 s), so the rate takes 0.1 x 2.5 = 0.25 and the reflected rate is
+      the time derivative of the reflected angle
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:

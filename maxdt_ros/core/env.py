@@ -47,6 +47,8 @@ class InProcessEnv:
     def __init__(self, system: System) -> None:
         self.system = system
         self._states: np.ndarray | None = None
+        #: environment steps integrated so far (batch rows × steps): the suite's throughput
+        self.env_steps = 0
 
     @property
     def states(self) -> np.ndarray:
@@ -60,6 +62,7 @@ class InProcessEnv:
 
     def step(self, actions) -> np.ndarray:
         self._states = self.system.step(self.states, actions)
+        self.env_steps += self._states.shape[0]
         return self._states.copy()
 
     def close(self) -> None:

@@ -42,10 +42,12 @@ __all__ = [
     "policy_gradient",
     "evaluate",
     "rollout_with_eval",
+    "bounded_reward",
     "safe_box",
     "box_cost",
     "left_box",
     "SAFE_FACTOR",
+    "LQR_MARGIN",
 ]
 
 RewardFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
@@ -77,13 +79,37 @@ class Rollouts:
         return self.actions.shape[1]
 
 
-#: the safe box is goal ± SAFE_FACTOR · start_spread (per coordinate)
+#: the safe box is at least goal ± SAFE_FACTOR · start_spread ...
 SAFE_FACTOR = 10.0
+#: ... and at least LQR_MARGIN times the optimal controller's largest excursion from the start box
+LQR_MARGIN = 3.0
 
 
 def safe_box(system) -> np.ndarray:
-    """Half-widths of the task's safe box around the goal: ``SAFE_FACTOR · start_spread``."""
-    return SAFE_FACTOR * np.asarray(system.start_spread, dtype=np.float64)
+    """Half-widths of the task's safe box around the goal, per coordinate.
+
+    ``max(SAFE_FACTOR · start_spread, LQR_MARGIN · e)`` with ``e`` the largest excursion of the
+    LQR controller from the corners of the start box over the task's horizon: wide enough that
+    the optimum never nears it (fast links of the three-link chain swing at rates far beyond
+    ten start spreads while it balances), narrow enough that a falling system leaves it.
+    """
+    box = getattr(system, "_maxdt_safe_box", None)
+    if box is None:
+        from .lqr import lqr_policy
+
+        m = system.state_dim
+        spread = np.asarray(system.start_spread, dtype=np.float64)
+        corners = system.goal + np.array(np.meshgrid(*[[-1.0, 1.0]] * m, indexing="ij")).reshape(m, -1).T * spread
+        s = corners
+        peak = np.zeros(m)
+        pol = lqr_policy(system, 1.0)
+        for _ in range(system.horizon):
+            s = system.step(s, pol.mean(s))
+            peak = np.maximum(peak, np.abs(s - system.goal).max(axis=0))
+        box = np.maximum(SAFE_FACTOR * spread, LQR_MARGIN * peak)
+        box.setflags(write=False)
+        system._maxdt_safe_box = box
+    return box
 
 
 def box_cost(system) -> float:
@@ -105,22 +131,33 @@ def left_box(system, states: np.ndarray) -> np.ndarray:
 
 
 def task_reward(env: BatchedEnv) -> RewardFn:
-    """The task's reward ``r_t = r(s_t, a_t)`` for t = 0..H-1, vectorised, bounded by the safe box.
-
-    A trajectory that leaves the safe box (:func:`safe_box`) pays :func:`box_cost` for that step
-    and every later one, so a failing policy's cost does not depend on how it fails (a spinning
-    and a hanging pole cost the same). Inside the box it is the quadratic ``-(s-g)ᵀQ(s-g) - aᵀRa``,
-    so the LQR optimum, which never leaves the box, is unchanged.
-    """
+    """The task's quadratic reward ``r_t = r(s_t, a_t)`` for t = 0..H-1, vectorised (what PG learns from)."""
     system = env.system
-    cost = box_cost(system)
 
     def fn(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         n, h, k = actions.shape
         s = states[:, :-1].reshape(n * h, -1)
-        r = system.reward(s, actions.reshape(n * h, k)).reshape(n, h)
-        out = left_box(system, states[:, :h])
-        return np.where(out, -cost, r)
+        return system.reward(s, actions.reshape(n * h, k)).reshape(n, h)
+
+    return fn
+
+
+def bounded_reward(env: BatchedEnv) -> RewardFn:
+    """The task reward bounded by the safe box: what every evaluation (J, J*, the curves) measures.
+
+    A trajectory that leaves the safe box (:func:`safe_box`) pays :func:`box_cost` for that step
+    and every later one, so a failing policy's cost does not depend on how it fails (a spinning
+    and a hanging pole cost the same). Inside the box it is the quadratic task reward, so the LQR
+    optimum, which never leaves the box, is unchanged. Learning keeps the quadratic
+    :func:`task_reward` (a plateau outside the box would have no gradient).
+    """
+    system = env.system
+    cost = box_cost(system)
+    quadratic = task_reward(env)
+
+    def fn(states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        h = actions.shape[1]
+        return np.where(left_box(system, states[:, :h]), -cost, quadratic(states, actions))
 
     return fn
 
@@ -210,7 +247,7 @@ def rollout_with_eval(env, policy, starts, eval_starts, horizon, rng, reward_fn=
     tr_s, tr_a = both.states[:n], both.actions[:n]
     ev_s, ev_a = both.states[n:], both.actions[n:]
     train = Rollouts(tr_s, tr_a, (reward_fn or task_reward(env))(tr_s, tr_a))
-    j = float((eval_reward_fn or task_reward(env))(ev_s, ev_a).mean(axis=1).mean())
+    j = float((eval_reward_fn or bounded_reward(env))(ev_s, ev_a).mean(axis=1).mean())
     return train, j
 
 
@@ -340,8 +377,11 @@ def pg_step(policy: LinearGaussianPolicy, ro: Rollouts, config: PGConfig, iterat
 
 def evaluate(env: BatchedEnv, policy: LinearGaussianPolicy, starts: np.ndarray, horizon: int | None = None,
              reward_fn: RewardFn | None = None) -> float:
-    """Eq. 1 for the deterministic policy: mean over ``starts`` of the average reward."""
-    return float(rollout(env, policy, starts, horizon, None, reward_fn).returns.mean())
+    """Eq. 1 for the deterministic policy: mean over ``starts`` of the average reward.
+
+    Default reward: :func:`bounded_reward` (the task reward, bounded by the safe box).
+    """
+    return float(rollout(env, policy, starts, horizon, None, reward_fn or bounded_reward(env)).returns.mean())
 
 
 def policy_gradient(

@@ -26,12 +26,13 @@ def _scenario_table(name: str, s: dict) -> list[str]:
         c = s["comparisons"].get(row, {})
         rf = c.get("realised_fraction")
         e2 = r["episodes_to_2x"]
+        rf_text = f"{rf['median']:.2f}" if rf and rf.get("n") else "–"
         lines.append(
             f"| {row} | {r['start_episodes']} | {_pm(r['start'])} | {_pm(r['log_cost_ratio']['start'], '{:.2f}')} | "
             f"{_pm(r['success_rate']['start'], '{:.2f}')} | {_pm(r['log_cost_ratio']['end'], '{:.2f}')} | "
             f"{_pm(r['success_rate']['end'], '{:.2f}')} | {e2['median']:.0f} ({e2['reached']}/{e2['n']}) | "
             f"{_pm(c.get('vs_control'), '{:.2f}')} | "
-            f"{(f'{rf['median']:.2f}' if rf and rf.get('n') else '–')} | {_pm(r.get('distance_to_oracle'), '{:.2f}')} |")
+            f"{rf_text} | {_pm(r.get('distance_to_oracle'), '{:.2f}')} |")
     return lines
 
 

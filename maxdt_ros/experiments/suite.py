@@ -179,6 +179,7 @@ def load_scenario(name_or_path: str, quick: bool = False, overrides: dict | None
         sc.source.build(), sc.target.build()
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
+    sc.transfer = line8_config(sc)
     return sc
 
 
@@ -228,7 +229,7 @@ def train_source_policy(env, spec: SourcePolicySpec, callback=None, *, rng: np.r
 def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGaussianPolicy, dict]:
     """π*_S for the scenario, trained once and cached by a hash of the source task and settings."""
     system = sc.source.build()
-    spec = {"task": asdict(sc.source), "policy": asdict(sc.source_policy), "version": 2}  # 2: the safe-box task reward
+    spec = {"task": asdict(sc.source), "policy": asdict(sc.source_policy), "version": 1}
     key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
     env = InProcessEnv(system)
     starts = system.sample_start(np.random.default_rng(sc.evaluation.seed + 1), sc.evaluation.starts)
@@ -303,6 +304,7 @@ def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence
     j_random = evaluate(tenv, random_policy, eval_starts)
     out: dict[str, Any] = {"seed": seed, "j_star": j_star, "theta_star": star.theta.tolist(), "rows": {},
                            "failures": {}, "line8_episodes": line8_episodes}
+    steps0 = tenv.env_steps + senv.env_steps
     src_states, tgt_states = _bag_traces(sc)
     for row in rows:
         t0 = time.perf_counter()
@@ -319,6 +321,7 @@ def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence
             out["rows"][row] = _row_record(tenv, res.eval_returns, line8_episodes, z, eval_starts, random_policy,
                                            res.policy, {"failed": True})
         out["rows"][row]["wall_time"] = time.perf_counter() - t0
+    out["env_steps"] = tenv.env_steps + senv.env_steps - steps0
     return out
 
 
@@ -478,6 +481,7 @@ def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False
         jobs_list += [(sc, s, pol.theta.tolist(), pol.sigma.tolist()) for s in range(first_seed, first_seed + n)]
     runs: dict[str, list[dict]] = {sc.name: [] for sc in scenarios}
     done = 0
+    t_runs0 = time.perf_counter()
 
     def collect(name, r):
         nonlocal done
@@ -506,6 +510,7 @@ def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False
                                          for row, rec in r["rows"].items()}} for r in rs]
         results["scenarios"][sc.name] = summary
         runs[sc.name] = rs
+    t_runs = time.perf_counter() - t_runs0
     _write_curves(out / "curves.csv", runs)
     plots.plot_suite(out, scenarios, runs, {sc.name: sc.transfer.aligner['name'] for sc in scenarios})
     if sweep:
@@ -514,9 +519,30 @@ def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False
     if procrustes_study:
         results["procrustes_study"] = studies.procrustes_study(out, quick=quick, jobs=jobs, log=log, seed=first_seed)
     results["wall_time"] = time.perf_counter() - t0
+    results["throughput"] = _throughput(scenarios, runs, t_runs)
     (out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=True))
     log(f"wrote {out / 'results.json'} in {results['wall_time']:.0f} s")
     return results
+
+
+def _throughput(scenarios, runs, wall: float, batch: int = 1024) -> dict:
+    """The scenarios' env-steps/s (all rows, both domains, per wall second of the seed runs) beside the
+    raw batched step rate of each target system at ``batch`` rows, measured now on this machine."""
+    steps = sum(r.get("env_steps", 0) for rs in runs.values() for r in rs)
+    raw = {}
+    for sc in scenarios:
+        system = sc.target.build()
+        if system.name in raw:
+            continue
+        s = system.sample_start(np.random.default_rng(0), batch)
+        a = np.zeros((batch, system.action_dim))
+        n, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < 0.5:
+            system.step_unchecked(s, a)
+            n += 1
+        raw[system.name] = batch * n / (time.perf_counter() - t0)
+    return {"env_steps": int(steps), "seed_runs_wall_time": wall, "env_steps_per_s": steps / wall if wall else 0.0,
+            "raw_step_rate_at_batch": batch, "raw_env_steps_per_s_one_core": raw}
 
 
 def _start_of(rec: dict) -> float:
