@@ -259,3 +259,22 @@ def test_physical_parameters_change_at_run_time(graph):
         assert np.array_equal(env2.step(np.ones((1, 1))), new.step(s0, np.ones((1, 1))))
     finally:
         env2.close()
+
+
+def test_learner_param_dump_loads_back(graph, tmp_path):
+    """A learner's unset list parameters (simulators) dump as null, which rcl reads back as the
+    string "null": that loads back as unset, not as an error."""
+    g = graph
+    params = {"role": "baseline", "scenario": "sm_to_sm", "quick": True, "simulator": "/nowhere",
+              "connect_timeout": 120.0}
+    p = g.start("learner", namespace="/ld", parameters=params)
+    first = dump(g, "/ld/learner")
+    assert first["/ld/learner"]["ros__parameters"]["simulators"] is None
+    assert p.stop() == 0
+    g.procs.remove(p)
+    path = tmp_path / "dump.yaml"
+    path.write_text(yaml.safe_dump(first))
+    p2 = g.start("learner", namespace="/ld", params_file=path, label="learner_reloaded")
+    second = dump(g, "/ld/learner")
+    assert p2.alive(), p2.log_text()
+    assert second == first

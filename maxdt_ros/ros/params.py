@@ -30,6 +30,9 @@ __all__ = ["ParameterError", "Param", "declare_and_read", "help_text", "positive
 #: appended to every read-only parameter's description (``ros2 param describe`` shows it)
 READ_ONLY_NOTE = "read-only: set at start-up (-p or --params-file); restart the node to change it"
 
+#: what rcl gives back for a YAML null (``ros2 param dump`` of an unset parameter): a string
+_NULLS = ("null", "~", "None")
+
 #: parameters rclpy declares on every node itself
 _BUILTIN = ("use_sim_time", "start_type_description_service")
 _BUILTIN_PREFIXES = ("qos_overrides.",)
@@ -87,7 +90,7 @@ def _coerce(spec: Param, value):
     """ROS gives arrays as array.array / lists and may give ints for floats; normalise."""
     if value is None:
         return None
-    if spec.default is None and value in ("null", "~", "None"):
+    if spec.default is None and value in _NULLS:
         # ``ros2 param dump`` writes an unset parameter as ``null``, and rcl's YAML reader gives it
         # back as the string "null": read it as "unset" again, so a dump loads back
         return None
@@ -123,7 +126,10 @@ def declare_and_read(node, specs: Sequence[Param]) -> dict[str, Any]:
             dynamic_typing=True,
         )
         desc.description = f"{spec.description} ({READ_ONLY_NOTE})"
-        param = node.declare_parameter(spec.name, spec.default, desc)
+        # an unset parameter dumped as null comes back as the string "null": declare it unset again
+        given = (getattr(node, "_parameter_overrides", None) or {}).get(spec.name)
+        null = spec.default is None and given is not None and given.value in _NULLS
+        param = node.declare_parameter(spec.name, spec.default, desc, ignore_override=null)
         value = _coerce(spec, param.value)
         if value is not None and spec.check is not None:
             problem = spec.check(value)

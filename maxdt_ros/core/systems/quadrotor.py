@@ -24,8 +24,15 @@ and U4, so the Ω_r signs and U4 cannot be chosen independently. The rotor-accel
 J_r Ω̇_r is neglected, as in the source.
 
 Rates: the state holds Euler-angle rates (φ̇, θ̇, ψ̇), and, as in Bouabdallah's model, they are
-identified with the body rates (p, q, r) — the small-angle approximation, exact at level attitude
-and accurate near hover, which is where a linear stabilising policy works.
+identified with the body rates (p, q, r) in the dynamics — the small-angle approximation, exact at
+level attitude and accurate near hover, which is where a linear stabilising policy works. What a
+sensor would measure is still the body rate: the simulator node's sensor_msgs/Imu converts the
+Euler rates with the ZYX kinematics (:func:`maxdt_ros.ros.nodes.simulator.body_rates`).
+
+Attitude only: there is no position, velocity or altitude state; the total thrust is held at hover
+by construction, so equal actions on all four rotors change nothing and only differences torque
+the body. The angles' dynamics do not depend on the angles (``angle_indices``: a free-running
+simulator wraps them to [-π, π)).
 
 Actions are deviations from hover thrust: F_i = F_hover + a_i with F_hover = m g / 4, so a = 0 is
 hover and the zero state is an equilibrium. Rotor speeds are Ω_i = sqrt(max(F_i, 0)/b). The
