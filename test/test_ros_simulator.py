@@ -208,7 +208,8 @@ def test_quadrotor_publishes_imu(graph):
 @pytest.mark.parametrize("params, needle", [
     ({"system": "cart_pole", "dt": -0.01}, "parameter 'dt' = -0.01"),
     ({"system": "no_such_system"}, "parameter 'system' = 'no_such_system'"),
-    ({"system": "cart_pole", "params.pole_mass": -1.0}, "pole_mass"),
+    ({"system": "cart_pole", "params.pole_mass": -1.0}, "parameter 'params.pole_mass': cart_pole: parameter "
+                                                         "'pole_mass' must be > 0, got -1.0"),
     ({"system": "cart_pole", "params.wheel_radius": 1.0}, "params.wheel_radius"),
     ({"system": "cart_pole", "mode": "fast"}, "parameter 'mode' = 'fast'"),
 ])
