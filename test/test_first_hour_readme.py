@@ -89,3 +89,28 @@ def test_a_waiting_alignment_node_says_what_it_waits_for(graph):
         except subprocess.TimeoutExpired:
             pass
     assert "[WARN]" in proc.log_text()
+
+
+def test_shipped_params_files_agree_with_each_other():
+    """alignment.yaml waits for what learner.yaml's scenario publishes, and the target/baseline
+    simulator file simulates that scenario's target task (else the hand-started graph hangs or
+    fails: issue 14, items 1-2)."""
+    import yaml
+
+    from maxdt_ros.experiments.suite import load_scenario
+
+    cfg = REPO / "config"
+    learners = yaml.safe_load((cfg / "learner.yaml").read_text())
+    lt = learners["/target/learner"]["ros__parameters"]
+    sc = load_scenario(lt["scenario"], quick=lt["quick"])
+    al = yaml.safe_load((cfg / "alignment.yaml").read_text())["/**/alignment"]["ros__parameters"]
+    assert (al["n_source"], al["n_target"]) == (sc.transfer.n_source, sc.transfer.n_target)
+    sim = yaml.safe_load((cfg / "simulator_sm_to_sm_target.yaml").read_text())["/**/simulator"]["ros__parameters"]
+    target = sc.target.build()
+    assert sim["system"] == target.name
+    assert {k: float(v) for k, v in sim["params"].items()} == {k: v for k, v in target.params.items()
+                                                              if k in sim["params"]}
+    assert all(float(target.params[k]) == float(v) for k, v in sim["params"].items())
+    src = yaml.safe_load((cfg / "simulator_mass_spring_damper.yaml").read_text())["/**/simulator"]["ros__parameters"]
+    assert {k: float(v) for k, v in src["params"].items()} == sc.source.build().params
+    assert len({learners[k]["ros__parameters"]["scenario"] for k in learners}) == 1
