@@ -165,15 +165,15 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
             assert (out / f).stat().st_size > 0, f
     r0, r1 = (json.loads((o / "results.json").read_text()) for o in outs)
     assert set(r0["scenarios"]) == {"sm_to_sm", "sm_to_cp"}
-    rows = ("random", "zero", "budget_matched", "control", "uma", "oracle", "ideal")
+    rows = ("random", "zero", "budget_matched", "control", "dynamics", "uma", "gw", "anchored", "oracle", "ideal")
     for name, s in r0["scenarios"].items():
-        assert tuple(s["rows"]) == rows
+        assert tuple(s["rows"]) == rows and s["default_aligner"] == "dynamics"
         for row in rows:
             r = s["rows"][row]
             for key in ("start", "final", "success_rate", "log_cost_ratio", "episodes_to_2x"):
                 assert key in r, (row, key)
             assert {"mean", "ci95", "median", "n"} <= set(r["episodes_to_2x"])
-        assert set(s["comparisons"]) == {"uma", "oracle", "ideal"}
+        assert set(s["comparisons"]) == {"dynamics", "uma", "gw", "anchored", "oracle", "ideal"}
         assert {"vs_control", "realised_fraction"} <= set(s["comparisons"]["oracle"])
         assert s["rows"] == r1["scenarios"][name]["rows"] or _same_but_time(s["rows"], r1["scenarios"][name]["rows"])
     assert "/" not in r0["command"].split()[0] and str(tmp_path) not in r0["command"]
@@ -211,8 +211,9 @@ def test_scenario_with_a_source_bag_equals_the_live_run(tmp_path, monkeypatch):
                                  domain="source", role="source_optimal", state_names=ssys.state_names)])
     live = run_seed(sc, seed, pi_s)
     offline = run_seed(load_scenario("sm_to_sm", quick=True, overrides={"source_bag": str(bag)}), seed, pi_s)
-    assert offline["rows"]["uma"]["curve"] == live["rows"]["uma"]["curve"]
-    assert offline["rows"]["uma"]["mapping"] == live["rows"]["uma"]["mapping"]
+    for row in ("dynamics", "uma"):
+        assert offline["rows"][row]["curve"] == live["rows"][row]["curve"]
+        assert json.dumps(offline["rows"][row]["mapping"]) == json.dumps(live["rows"][row]["mapping"])  # NaN-safe
     with pytest.raises(ValueError, match="no_such_bag"):
         run_seed(load_scenario("sm_to_sm", quick=True, overrides={"source_bag": str(tmp_path / "no_such_bag")}),
                  seed, pi_s)

@@ -13,6 +13,9 @@ source_policy:
   method: lqr
   sigma: 3.0
 transfer:
+  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (README, "Aligners");
+  # the paper's UMA is the row `uma` (set `aligner: uma` here to make it the default)
+  aligner: {name: dynamics}
   # linear χ_S (goal maps to goal) from short random target traces (H_T = 25 steps) that stay
   # near the start region: measured better than centred alignment on full-length traces
   center: false
@@ -28,6 +31,12 @@ transfer:
   # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
   init: {iterations: 10, rollouts: 30, step_size: 0.3}
   improve: {iterations: 30, rollouts: 30, step_size: 0.3}
+# Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
+# anchored with a few corresponding coordinates a user could name (position pairs only)
+aligners:
+  uma: {}
+  gw: {}
+  anchored: {pairs: [[theta1, theta1, 1.0], [theta2, theta2, 1.0], [theta3, theta3, 1.0]]}
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 10
 quick:

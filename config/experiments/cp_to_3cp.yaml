@@ -12,6 +12,9 @@ source_policy:
   pg: {iterations: 40, rollouts: 100, step_size: 1.0}
   horizons: [10, 20, 40, 80, 150]
 transfer:
+  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (README, "Aligners");
+  # the paper's UMA is the row `uma` (set `aligner: uma` here to make it the default)
+  aligner: {name: dynamics}
   # linear χ_S (goal maps to goal) from short random target traces (H_T = 25 steps) that stay
   # near the start region: measured better than centred alignment on full-length traces
   center: false
@@ -47,6 +50,12 @@ oracle:
       source start box onto the target's. A reflected trajectory is indexed by steps, and a source step
       (0.02 s) is 2 target steps (0.01 s), so each rate takes twice its position's factor and the reflected
       rate is the time derivative of the reflected position
+# Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
+# anchored with a few corresponding coordinates a user could name (position pairs only)
+aligners:
+  uma: {}
+  gw: {}
+  anchored: {pairs: [[x, x, 0.25], [theta, theta1, 0.2]]}
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 10
 quick:

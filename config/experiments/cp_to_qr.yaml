@@ -12,6 +12,9 @@ source_policy:
   pg: {iterations: 40, rollouts: 100, step_size: 1.0}
   horizons: [10, 20, 40, 80, 150]
 transfer:
+  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (README, "Aligners");
+  # the paper's UMA is the row `uma` (set `aligner: uma` here to make it the default)
+  aligner: {name: dynamics}
   # linear χ_S (goal maps to goal) from short random target traces (H_T = 25 steps) that stay
   # near the start region: measured better than centred alignment on full-length traces
   center: false
@@ -45,6 +48,12 @@ oracle:
     cart: the cart position and velocity have no attitude counterpart and are not mapped
     scale: 1 = the ratio of the angles' start spreads (0.1 rad / 0.1 rad); both systems step 0.02 s, so the
       rates take the same factor and each reflected rate is the time derivative of the reflected angle
+# Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
+# anchored with a few corresponding coordinates a user could name (position pairs only)
+aligners:
+  uma: {}
+  gw: {}
+  anchored: {pairs: [[theta, roll, 1.0], [theta, pitch, 1.0]]}
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:

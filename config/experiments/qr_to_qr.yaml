@@ -15,6 +15,9 @@ source_policy:
   pg: {iterations: 40, rollouts: 100, step_size: 1.0}
   horizons: [10, 20, 40, 80, 150]
 transfer:
+  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (README, "Aligners");
+  # the paper's UMA is the row `uma` (set `aligner: uma` here to make it the default)
+  aligner: {name: dynamics}
   # linear χ_S (goal maps to goal) from short random target traces (H_T = 25 steps) that stay
   # near the start region: measured better than centred alignment on full-length traces
   center: false
@@ -33,6 +36,12 @@ transfer:
   # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
   init: {iterations: 10, rollouts: 60, step_size: 0.3}
   improve: {iterations: 40, rollouts: 50, step_size: 0.3}
+# Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
+# anchored with a few corresponding coordinates a user could name (position pairs only)
+aligners:
+  uma: {}
+  gw: {}
+  anchored: {pairs: [[roll, roll, 1.0], [pitch, pitch, 1.0], [yaw, yaw, 1.0]]}
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:

@@ -11,6 +11,9 @@ source_policy:
   sigma: 2.0
   pg: {iterations: 80, rollouts: 100, step_size: 0.3, step_decay: 0.05}
 transfer:
+  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (README, "Aligners");
+  # the paper's UMA is the row `uma` (set `aligner: uma` here to make it the default)
+  aligner: {name: dynamics}
   # linear χ_S (goal maps to goal) from short random target traces (H_T = 25 steps) that stay
   # near the start region: measured better than centred alignment on full-length traces
   center: false
@@ -40,6 +43,12 @@ oracle:
       source start box onto the target's. A reflected trajectory is indexed by steps, and a source step
       (0.05 s) is 2.5 target steps (0.02 s), so the rate takes 0.1 x 2.5 = 0.25 and the reflected rate is
       the time derivative of the reflected angle
+# Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
+# anchored with a few corresponding coordinates a user could name (position pairs only)
+aligners:
+  uma: {}
+  gw: {}
+  anchored: {pairs: [[x, theta, 0.1]]}
 evaluation: {starts: 150, seed: 12345}
 seeds: 10
 quick:

@@ -19,7 +19,7 @@ import numpy as np
 from ..core.config import ConfigError, from_dict, load_yaml, merge
 from ..core.env import InProcessEnv
 from ..core.lqr import lqr_policy
-from ..core.align import aligner_names
+from ..core.align import Traces, aligner_names
 from ..core.pg import PGConfig, evaluate, policy_gradient, rollout
 from ..core.policy import LinearGaussianPolicy
 from ..core.systems import System, make_system
@@ -106,6 +106,8 @@ class Scenario:
     oracle: Any = None
     #: extra aligner rows: name -> parameters (the default aligner, transfer.aligner, is always a row)
     aligners: dict[str, dict] = field(default_factory=dict)
+    #: rows of given mappings: row name -> an InterStateMapping file (.npz, InterStateMapping.save)
+    mapping_files: dict[str, str] = field(default_factory=dict)
     #: the rows to run (default: every row)
     rows: list[str] | None = None
 
@@ -114,7 +116,7 @@ class Scenario:
         if self.rows:
             return list(self.rows)
         aligners = [self.transfer.aligner["name"]] + [a for a in self.aligners if a != self.transfer.aligner["name"]]
-        return list(BASELINE_ROWS) + aligners + list(REFERENCE_ROWS)
+        return list(BASELINE_ROWS) + aligners + list(self.mapping_files) + list(REFERENCE_ROWS)
 
     def __post_init__(self) -> None:
         if isinstance(self.oracle, dict):
@@ -352,6 +354,10 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
         kw["mapping"] = null_mapping(ssys.state_dim, tsys.state_dim)
     elif row == "oracle":
         kw["mapping"] = oracle_mapping(sc, ssys, tsys)
+    elif row in sc.mapping_files:
+        from ..core.mapping import InterStateMapping
+
+        kw["mapping"] = InterStateMapping.load(sc.mapping_files[row])
     elif row == "ideal":
         kw["mapping"] = null_mapping(ssys.state_dim, tsys.state_dim)
         kw["reflected"] = ideal_reflection(tenv, cfg.sigma)
@@ -396,7 +402,8 @@ def _bag_traces(sc: Scenario) -> tuple[np.ndarray | None, np.ndarray | None]:
             continue
         from .. import bags
 
-        out.append(bags.read_traces(bag, role, system=system, max_traces=n).states)
+        tr = bags.read_traces(bag, role, system=system, max_traces=n)
+        out.append(Traces(tr.states, getattr(tr, "actions", None)))
     return out[0], out[1]
 
 
