@@ -108,6 +108,9 @@ class GraphExperiment:
     restarts: int = 3  # per node: restarts of a node killed by a signal before the run fails
     record: bool = False  # a recorder node writes the run's topics into <run>/bag (also: --record)
     record_exclude: list[str] = field(default_factory=lambda: [".*/state", ".*/command"])  # lock-step traffic
+    #: "" aligns with the scenario's aligner; "oracle" / "control" publish the scenario's reference
+    #: mapping / χ_S = 0 instead; any other value is an InterStateMapping file (.npz) to publish
+    mapping: str = ""
 
     def __post_init__(self) -> None:
         from .core.config import ConfigError
@@ -265,6 +268,22 @@ def _previous_bags(run_dir: Path, record_dir: Path) -> list[str]:
     return [str(b) for b in run_bags(run_dir) if b != Path(record_dir) and (b / "metadata.yaml").is_file()]
 
 
+def given_mapping_file(exp: GraphExperiment, sc, run_dir: Path) -> str:
+    """The InterStateMapping file the alignment node publishes for ``exp.mapping`` (written into the
+    run folder for "oracle" and "control", which the in-process suite's rows of those names use)."""
+    if exp.mapping not in ("oracle", "control"):
+        return str(Path(exp.mapping).resolve())
+    from .core.transfer import null_mapping
+    from .experiments.suite import oracle_mapping
+
+    ssys, tsys = sc.source.build(), sc.target.build()
+    m = oracle_mapping(sc, ssys, tsys) if exp.mapping == "oracle" else null_mapping(ssys.state_dim, tsys.state_dim)
+    path = Path(run_dir) / f"mapping-{exp.mapping}.npz"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    m.save(path)
+    return str(path)
+
+
 def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
                record_dir: Path | None = None, hold: bool = False) -> list[PlannedNode]:
     """The nodes of the run with their parameters (what goes into the params files). ``hold``:
@@ -298,6 +317,10 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
             "d": cfg.d or 0, "graph": cfg.graph, "top_q": cfg.top_q or 0, "scale": float(cfg.scale),
             "constraint": cfg.constraint, "center": bool(cfg.center), "stride": cfg.stride,
             "source_system": sc.source.system, "target_system": sc.target.system,
+            # the scenario's aligner (transfer.aligner), or a given mapping (the experiment's `mapping`)
+            "aligner": cfg.aligner["name"],
+            "aligner_params": json.dumps({k: v for k, v in cfg.aligner.items() if k != "name"}),
+            **({"mapping_file": given_mapping_file(exp, sc, run_dir)} if exp.mapping else {}),
             # offline Phase I: the scenario's recorded traces instead of the learners' live ones
             **({"source_bag": str(sc.source_bag)} if sc.source_bag else {}),
             **({"target_bag": str(sc.target_bag)} if sc.target_bag else {}),

@@ -214,6 +214,38 @@ def test_graph_run_equals_the_in_process_run(tiny_run):
     assert _close(L["baseline"]["improve"]["mean_returns"], base.mean_returns) <= TOL
 
 
+def test_graph_oracle_row_equals_the_in_process_oracle_row(graph, tmp_path):
+    """A graph experiment with ``mapping: oracle``: the alignment node publishes the scenario's
+    hand-made mapping instead of aligning, and the target learner's line 8 and improvement equal
+    the in-process suite's oracle row (run_maxdt with that mapping), bit for bit. The experiment is
+    the tiny one on qr_to_qr, whose line 8 starts from θ = 0 and has a horizon curriculum."""
+    tiny = yaml.safe_load((Path(__file__).parents[1] / "config" / "graph" / "tiny.yaml").read_text())
+    tiny.update(name="tiny_oracle", scenario="qr_to_qr", mapping="oracle", baseline=False)
+    tiny["overrides"]["transfer"]["init_horizons"] = [5, 10]
+    cfg_file = tmp_path / "tiny_oracle.yaml"
+    cfg_file.write_text(yaml.safe_dump(tiny))
+    proc = _orchestrate(graph, str(cfg_file), tmp_path / "runs")
+    assert proc.proc.wait(timeout=170) == 0, proc.log_text()
+    d = _run_dir(tmp_path / "runs")
+    L = json.loads((d / "results.json").read_text())["learners"]
+    exp, sc, _ = load_graph_experiment(str(cfg_file))
+    assert sc.transfer.init_start == "zero" and list(sc.transfer.init_horizons) == [5, 10]
+    from maxdt_ros.experiments.suite import oracle_mapping
+
+    ssys, tsys = sc.source.build(), sc.target.build()
+    oracle = oracle_mapping(sc, ssys, tsys)
+    assert (d / "mapping-oracle.npz").is_file()
+    pi_s, _ = source_policy(sc, cache=False, log=lambda *a: None)
+    tenv = InProcessEnv(tsys)
+    eval_starts = tsys.sample_start(np.random.default_rng(sc.evaluation.seed), sc.evaluation.starts)
+    tr = run_maxdt(InProcessEnv(ssys), tenv, pi_s, sc.transfer, exp.seed, eval_starts=eval_starts, mapping=oracle)
+    assert _close(L["target"]["mapping"]["chi_s"], oracle.chi_s) == 0.0
+    assert L["target"]["mapping"]["metadata"]["aligner"] == "oracle"
+    assert _close(L["target"]["init"]["thetas"], tr.init.thetas) <= TOL
+    assert _close(L["target"]["theta0"], tr.initial_policy.theta) <= TOL
+    assert _close(L["target"]["improve"]["eval_returns"], tr.improve.eval_returns) <= TOL
+
+
 def test_sigint_to_the_orchestrator_leaves_no_child(graph, tmp_path):
     """Started with SIGINT inherited as ignored (what a non-interactive shell's ``&`` does, and the
     cause of the once-intermittent failure of this test), the orchestrator still stops on the first

@@ -154,7 +154,7 @@ def _make_node_class():
     from ...core.env import SplitEnv
     from ...core.pg import PGResult, evaluate, policy_gradient
     from ...core.policy import LinearGaussianPolicy
-    from ...core.transfer import initialise_target, rng_streams, sample_traces
+    from ...core.transfer import initial_policy, initialise_target, rng_streams, sample_traces
     from ...experiments.suite import train_source_policy
     from .. import qos
     from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg, progress_to_msg, trajectories_to_msg
@@ -507,7 +507,7 @@ def _make_node_class():
                     offset = self._checkpoint_iterations() if state else 0
                     try:
                         theta0, init_hist, reflected = initialise_target(
-                            tenv, senv, pi_s, mapping, random_policy, cfg, rngs["init"], starts,
+                            tenv, senv, pi_s, mapping, initial_policy(cfg, tsys, random_policy), cfg, rngs["init"], starts,
                             self._pg_callback("transfer_init", cfg.init.iterations * stages, offset,
                                               checkpoint=False, hold=True),
                             resume=resume,
