@@ -143,3 +143,51 @@ def test_line8_with_a_reference_mapping_stabilises_the_target(name, row, tmp_pat
     ctrl = run_maxdt(senv, tenv, pi_s, sc.transfer, 7, improve=False, mapping=null_mapping(ssys.state_dim, tsys.state_dim))
     j_ref, j_ctrl = evaluate(tenv, tr.initial_policy, starts), evaluate(tenv, ctrl.initial_policy, starts)
     assert j_ref > j_ctrl
+
+
+@pytest.mark.parametrize("name", ["sm_to_sm", "cp_to_qr"])
+def test_rows_stepped_in_lockstep_equal_rows_run_one_by_one(name, tmp_path, monkeypatch):
+    """run_seed's rows in threads over one batched target environment give, bit for bit, what
+    they give one after another (every curve, θ_T⁽⁰⁾, success and mapping)."""
+    import json
+
+    from maxdt_ros.experiments.suite import load_scenario, run_seed, source_policy
+
+    monkeypatch.setenv("MAXDT_CACHE", str(tmp_path / "cache"))
+    sc = load_scenario(name, quick=True)
+    pi_s, _ = source_policy(sc, log=lambda *a: None)
+    a = run_seed(sc, 5, pi_s, lockstep=True)
+    b = run_seed(sc, 5, pi_s, lockstep=False)
+    strip = lambda r: {row: {k: v for k, v in rec.items() if k not in ("wall_time", "timings")}
+                       for row, rec in r["rows"].items()}
+    assert json.dumps(strip(a)) == json.dumps(strip(b))
+    assert a["env_steps"] == b["env_steps"] and a["failures"] == b["failures"]
+    assert a["batched_steps"] < a["env_steps"] / 100  # far fewer integration calls than rows stepped
+
+
+def test_lockstep_member_with_bad_states_fails_alone():
+    from maxdt_ros.core.env import LockstepGroup
+    import threading
+
+    system = make_system("cart_pole")
+    g = LockstepGroup(system)
+    good, bad = g.env(), g.env()
+    g.join(), g.join()
+    good.reset(np.zeros((2, 4)))
+    bad.reset(np.zeros((3, 4)))
+    out = {}
+
+    def run(env, key, actions):
+        try:
+            out[key] = env.step(actions)
+        except ValueError as exc:
+            out[key] = exc
+        finally:
+            g.leave()
+
+    t = threading.Thread(target=run, args=(bad, "bad", np.full((3, 1), np.nan)))
+    t.start()
+    run(good, "good", np.ones((2, 1)))
+    t.join()
+    assert isinstance(out["bad"], ValueError) and "non-finite" in str(out["bad"])
+    np.testing.assert_array_equal(out["good"], system.step(np.zeros((2, 4)), np.ones((2, 1))))

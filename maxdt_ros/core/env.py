@@ -14,7 +14,7 @@ import numpy as np
 
 from .systems import System
 
-__all__ = ["BatchedEnv", "InProcessEnv", "EnvUnavailable", "SplitEnv"]
+__all__ = ["BatchedEnv", "InProcessEnv", "EnvUnavailable", "SplitEnv", "LockstepGroup", "LockstepEnv"]
 
 
 class EnvUnavailable(RuntimeError):
@@ -165,3 +165,91 @@ class SplitEnv:
 
     def __repr__(self) -> str:
         return f"SplitEnv({self.envs!r})"
+
+
+class LockstepGroup:
+    """Environments of one task in several threads, stepped together as one batch.
+
+    Each thread gets its own :meth:`env`; a ``step`` blocks until every live member has asked for
+    one, then all of them are integrated in one :meth:`System.step_unchecked` call over the
+    stacked rows and each gets its own rows back. Dynamics are row-wise (as :class:`SplitEnv`
+    relies on), so every member sees exactly the states it would alone, and independent runs
+    (the suite's rows of one seed) cost one large batch instead of many small ones. A member's
+    invalid states or actions raise in that member only. Members ``join`` before they start and
+    ``leave`` when done (``with group.member():``).
+    """
+
+    def __init__(self, system: System) -> None:
+        import threading
+
+        self.system = system
+        self._cv = threading.Condition()
+        self._live = 0
+        self._pending: dict = {}
+        #: environment steps integrated by the group (batch rows × steps)
+        self.env_steps = 0
+        #: batched integration calls (steps of the group)
+        self.batches = 0
+
+    def env(self) -> "LockstepEnv":
+        return LockstepEnv(self)
+
+    def join(self) -> None:
+        with self._cv:
+            self._live += 1
+
+    def leave(self) -> None:
+        with self._cv:
+            self._live -= 1
+            self._run_if_ready()
+
+    def _step(self, env: "LockstepEnv", actions) -> np.ndarray:
+        with self._cv:
+            self._pending[env] = actions
+            self._run_if_ready()
+            while env in self._pending:
+                self._cv.wait()
+        if isinstance(env._result, Exception):
+            raise env._result
+        return env._states.copy()
+
+    def _run_if_ready(self) -> None:
+        if not self._pending or len(self._pending) < self._live:
+            return
+        sys_ = self.system
+        members, blocks, S, A = [], [], [], []
+        for env, actions in self._pending.items():
+            try:
+                s = sys_.check_states(env.states)
+                a = sys_.check_actions(actions, s.shape[0])
+            except (ValueError, RuntimeError) as exc:
+                env._result = exc
+                continue
+            members.append(env)
+            blocks.append(s.shape[0])
+            S.append(s)
+            A.append(sys_.saturate(a))
+        if members:
+            out = sys_.step_unchecked(np.concatenate(S), np.concatenate(A))
+            lo = 0
+            for env, n in zip(members, blocks):
+                env._states = out[lo:lo + n]
+                env._result = None
+                env.env_steps += n
+                lo += n
+            self.env_steps += lo
+            self.batches += 1
+        self._pending.clear()
+        self._cv.notify_all()
+
+
+class LockstepEnv(InProcessEnv):
+    """One member's view of a :class:`LockstepGroup` (a batched environment like any other)."""
+
+    def __init__(self, group: LockstepGroup) -> None:
+        super().__init__(group.system)
+        self.group = group
+        self._result = None
+
+    def step(self, actions) -> np.ndarray:
+        return self.group._step(self, actions)

@@ -17,7 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..core.config import ConfigError, from_dict, load_yaml, merge
-from ..core.env import InProcessEnv
+from ..core.env import InProcessEnv, LockstepGroup
 from ..core.lqr import lqr_policy
 from ..core.align import Traces, aligner_names
 from ..core.pg import PGConfig, evaluate, policy_gradient, rollout
@@ -285,45 +285,71 @@ def _row_record(tenv, policy_curve, episodes0: int, z: int, eval_starts, first, 
             "theta0": first.theta.tolist(), **(extra or {})}
 
 
-def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence[str] | None = None) -> dict:
-    """Every row (see :data:`ROWS`) for one seed, with common random numbers between rows.
+def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence[str] | None = None, *,
+             lockstep: bool = True) -> dict:
+    """Every row (see :meth:`Scenario.row_names`) for one seed, with common random numbers between rows.
 
     All rows of a seed share the random θ, the line-3 start states and the noise streams, so
     their paired differences measure what differs (the mapping, the reference) and little else.
+    ``lockstep``: the rows run in threads whose target environments step together as one batch
+    (:class:`~maxdt_ros.core.env.LockstepGroup`): the same numbers, several times fewer steps.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     rows = list(rows or sc.row_names())
     ssys, tsys = sc.source.build(), sc.target.build()
-    senv, tenv = InProcessEnv(ssys), InProcessEnv(tsys)
     eval_starts = tsys.sample_start(np.random.default_rng(sc.evaluation.seed), sc.evaluation.starts)
     cfg = line8_config(sc)
-    z = cfg.improve.rollouts
     per_iter = cfg.m * cfg.init_repeats
     line8_episodes = per_iter * cfg.init.iterations * len(cfg.init_horizons or (tsys.horizon,))
     random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma,
                                                 rng_streams(seed)["random_init"], cfg.random_scale)
+    probe = InProcessEnv(tsys)
     star = lqr_policy(tsys, cfg.sigma)
-    j_star = evaluate(tenv, star, eval_starts)
-    j_random = evaluate(tenv, random_policy, eval_starts)
+    j_star = evaluate(probe, star, eval_starts)
+    j_random = evaluate(probe, random_policy, eval_starts)
     out: dict[str, Any] = {"seed": seed, "j_star": j_star, "theta_star": star.theta.tolist(), "rows": {},
                            "failures": {}, "line8_episodes": line8_episodes}
-    steps0 = tenv.env_steps + senv.env_steps
     src_states, tgt_states = _bag_traces(sc)
-    for row in rows:
+    group = LockstepGroup(tsys) if lockstep else None
+    envs = {row: (group.env() if group else InProcessEnv(tsys), InProcessEnv(ssys)) for row in rows}
+
+    def one(row):
+        tenv, senv = envs[row]
         t0 = time.perf_counter()
         rngs = rng_streams(seed)
         try:
-            with np.errstate(over="ignore", invalid="ignore"):
-                out["rows"][row] = _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_policy,
-                                            j_random, line8_episodes, src_states, tgt_states)
-        except ValueError as exc:
-            # a mapping that cannot produce θ_T⁽⁰⁾ (diverging reflections) is a failed row: it keeps
-            # the random θ (so it still counts against the others) and says why
-            out["failures"][row] = str(exc)
-            res = policy_gradient(tenv, random_policy, cfg.improve, rngs["improve"], eval_starts=eval_starts)
-            out["rows"][row] = _row_record(tenv, res.eval_returns, line8_episodes, z, eval_starts, random_policy,
-                                           res.policy, {"failed": True})
-        out["rows"][row]["wall_time"] = time.perf_counter() - t0
-    out["env_steps"] = tenv.env_steps + senv.env_steps - steps0
+            try:
+                with np.errstate(over="ignore", invalid="ignore"):
+                    rec = _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_policy,
+                                   j_random, line8_episodes, src_states, tgt_states)
+                failure = None
+            except ValueError as exc:
+                # a mapping that cannot produce θ_T⁽⁰⁾ (diverging reflections) is a failed row: it
+                # keeps the random θ (so it still counts against the others) and says why
+                failure = str(exc)
+                res = policy_gradient(tenv, random_policy, cfg.improve, rngs["improve"], eval_starts=eval_starts)
+                rec = _row_record(tenv, res.eval_returns, line8_episodes, cfg.improve.rollouts, eval_starts,
+                                  random_policy, res.policy, {"failed": True})
+        finally:
+            if group:
+                group.leave()
+        rec["wall_time"] = time.perf_counter() - t0
+        return row, rec, failure
+
+    if group:
+        for _ in rows:
+            group.join()
+        with ThreadPoolExecutor(max_workers=len(rows)) as ex:
+            results = list(ex.map(one, rows))
+    else:
+        results = [one(row) for row in rows]
+    for row, rec, failure in results:
+        out["rows"][row] = rec
+        if failure is not None:
+            out["failures"][row] = failure
+    out["env_steps"] = int(sum(t.env_steps + s.env_steps for t, s in envs.values()))
+    out["batched_steps"] = group.batches if group else None
     return out
 
 
