@@ -96,8 +96,9 @@ def test_a_lost_rollout_is_repeated_with_the_generator_restored():
     pol = LinearGaussianPolicy.zeros(4, 1, 2.0)
     ev = system.sample_start(np.random.default_rng(9), 4)
     ref = policy_gradient(InProcessEnv(system), pol, cfg, np.random.default_rng(11), eval_starts=ev)
-    # lost in the middle of training rollouts, of evaluations, twice in a row, and in a K=3 split
-    flaky = Flaky(system, fail_at={17, 100, 101, 250, 333})
+    # lost in the middle of training rollouts (the evaluation rides along them), twice in a row, in
+    # the final evaluation, and in a K=3 split
+    flaky = Flaky(system, fail_at={17, 100, 101, 150, 265})
     res = policy_gradient(flaky, pol, cfg, np.random.default_rng(11), eval_starts=ev)
     assert flaky.lost == 5
     _same(res, ref)
