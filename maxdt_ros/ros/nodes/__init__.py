@@ -163,6 +163,7 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     # default (measured: p99 ~0.4 ms instead of ~4 ms); the caller may choose otherwise.
     os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")
     import rclpy
+    import rclpy.node
     from rclpy.executors import ExternalShutdownException
 
     from ..params import ParameterError, refuse_sim_time, refuse_undeclared
@@ -182,8 +183,9 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     rc = EXIT_OK
     try:
         node = factory()
-        refuse_undeclared(node)
-        refuse_sim_time(node)
+        if isinstance(node, rclpy.node.Node):  # (run_node also runs plain objects with run())
+            refuse_undeclared(node)
+            refuse_sim_time(node)
         result = node.run()
         rc = int(result or 0)
     except (KeyboardInterrupt, ExternalShutdownException) as exc:
