@@ -36,6 +36,12 @@ from maxdt_ros.experiments import suite  # noqa: E402
 #: name -> aligner spec; "anchoredN" takes the reference's N largest entries as coordinate pairs
 ALIGNERS = {
     "uma": {"name": "uma"},
+    # UMA's sharpening (uma.align's Notes): a smaller distance scale, the q best matches, centring
+    "uma_scale0.01": {"name": "uma", "scale": 0.01},
+    "uma_scale0.1": {"name": "uma", "scale": 0.1},
+    "uma_top1": {"name": "uma", "top_q": 1},
+    "uma_top5": {"name": "uma", "top_q": 5},
+    "uma_center": {"name": "uma", "center": True},
     "dynamics": {"name": "dynamics"},
     "dynamics_intertwine": {"name": "dynamics", "mode": "intertwine"},
     "dynamics_feasible": {"name": "dynamics", "mode": "feasible"},

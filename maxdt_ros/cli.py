@@ -10,20 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .experiments.rundir import run_dir
+
 __all__ = ["main", "run_dir"]
-
-
-def run_dir(base: str | Path, name: str) -> Path:
-    """A new folder ``base/<UTC time>-<name>/`` (suffixed if it already exists)."""
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    root = Path(base)
-    path = root / f"{stamp}-{name}"
-    i = 1
-    while path.exists():
-        path = root / f"{stamp}-{name}-{i}"
-        i += 1
-    path.mkdir(parents=True)
-    return path
 
 
 def _cmd_systems(args) -> int:
@@ -102,7 +91,8 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_experiments(args) -> int:
-    from .experiments.suite import SCENARIOS, run_suite
+    from .experiments.run import run_suite
+    from .experiments.suite import SCENARIOS
 
     names = list(SCENARIOS) if args.scenario == "all" else [n.strip() for n in args.scenario.split(",")]
     out = Path(args.out) if args.out else run_dir("runs", "experiments-quick" if args.quick else "experiments")

@@ -384,7 +384,7 @@ class Run:
 
     def __init__(self, exp: GraphExperiment, sc, source_path: Path, out: Path, log=print, *,
                  resume_dir: Path | None = None, record: bool = False, hold: bool = False) -> None:
-        from .cli import run_dir
+        from .experiments.rundir import run_dir
 
         self.exp, self.sc, self.log = exp, sc, log
         if record:

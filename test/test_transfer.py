@@ -152,7 +152,7 @@ def test_scenario_files_validate_and_reject_unknown_or_mistyped_keys(tmp_path):
 
 def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, monkeypatch):
     """Two scenarios, one seed, the studies skipped: the suite's files exist and repeat exactly."""
-    from maxdt_ros.experiments.suite import run_suite
+    from maxdt_ros.experiments.run import run_suite
 
     monkeypatch.setenv("MAXDT_CACHE", str(tmp_path / "cache"))
     outs = []

@@ -3,13 +3,11 @@ against policy-gradient baselines on the same budget and seeds, statistics, CSV/
 
 from __future__ import annotations
 
-import csv
 import hashlib
 import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
@@ -20,16 +18,17 @@ from ..core.config import ConfigError, from_dict, load_yaml, merge
 from ..core.env import InProcessEnv, LockstepGroup
 from ..core.lqr import lqr_policy
 from ..core.align import Traces, aligner_names
-from ..core.pg import PGConfig, evaluate, policy_gradient, rollout
+from ..core.pg import evaluate, policy_gradient, rollout
 from ..core.policy import LinearGaussianPolicy
 from ..core.systems import System, make_system
+from ..core.source_policy import SourcePolicySpec, train_source_policy
 from ..core.transfer import (DEFAULT_CURRICULA, TransferConfig, ideal_reflection, initial_policy, null_mapping,
                              reference_mapping, rng_streams, run_maxdt, sample_traces, trace_points)
 from ..core import metrics
 
 __all__ = [
     "TaskSpec", "SourcePolicySpec", "EvalSpec", "Scenario", "SCENARIO_DIR", "SCENARIOS",
-    "load_scenario", "scenario_path", "config_dirs", "source_policy", "train_source_policy", "run_seed", "summarise", "run_suite",
+    "load_scenario", "scenario_path", "config_dirs", "source_policy", "train_source_policy", "run_seed", "summarise",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "experiments"
@@ -59,21 +58,6 @@ class TaskSpec:
     def build(self) -> System:
         kw = {k: v for k, v in asdict(self).items() if k not in ("system", "params") and v is not None}
         return make_system(self.system, params=self.params, **kw)
-
-
-@dataclass
-class SourcePolicySpec:
-    """How π*_S is obtained: policy gradient from θ = 0 (default) with a horizon curriculum, or LQR."""
-
-    method: str = "pg"
-    sigma: float = 1.0
-    seed: int = 0
-    pg: PGConfig = field(default_factory=lambda: PGConfig(iterations=40, rollouts=100, step_size=1.0))
-    horizons: list[int] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        if self.method not in ("pg", "lqr"):
-            raise ConfigError(f"source_policy.method: expected 'pg' or 'lqr', got {self.method!r}")
 
 
 @dataclass
@@ -191,41 +175,6 @@ def _cache_dir() -> Path:
     root = os.environ.get("MAXDT_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")),
                                                         "maxdt_ros")
     return Path(root) / "source_policies"
-
-
-def train_source_policy(env, spec: SourcePolicySpec, callback=None, *, rng: np.random.Generator | None = None,
-                        resume: Sequence | None = None) -> tuple[LinearGaussianPolicy, list]:
-    """π*_S by policy gradient from θ = 0 over the horizon curriculum ``spec.horizons`` (or LQR).
-
-    ``env`` is any batched environment (in-process or a simulator node). ``callback(stage, it,
-    result)`` sees every iteration. Returns the policy and the PG history of each stage.
-
-    ``rng``: the training generator (default: a new one from ``spec.seed``); pass your own to save
-    its state from ``callback``. ``resume``: the :class:`~maxdt_ros.core.pg.PGResult` of each stage
-    as ``callback`` last saw it (the finished stages, then the current one, as
-    :meth:`~maxdt_ros.core.pg.PGResult.from_checkpoint` gives them back), with ``rng`` in its state
-    of that moment: training continues there and ends with the uninterrupted run's numbers.
-    """
-    system = env.system
-    if spec.method == "lqr":
-        return lqr_policy(system, spec.sigma), []
-    horizons = list(spec.horizons or [system.horizon])
-    resume = list(resume or [])
-    if len(resume) > len(horizons):
-        raise ValueError(f"resume: {len(resume)} stages for a curriculum of {len(horizons)}")
-    if resume and rng is None:
-        raise ValueError("resume needs the generator in its checkpointed state (rng=)")
-    rng = np.random.default_rng(spec.seed) if rng is None else rng
-    pol = LinearGaussianPolicy.zeros(system.state_dim, system.action_dim, spec.sigma)
-    history = []
-    for stage, h in enumerate(horizons):
-        cfg = PGConfig(**{**spec.pg.__dict__, "horizon": min(h, system.horizon)})
-        cb = (lambda it, res, stage=stage: callback(stage, it, res)) if callback else None
-        # a finished stage's resume only appends its final θ (no rollouts, the generator untouched)
-        res = policy_gradient(env, pol, cfg, rng, callback=cb, resume=resume[stage] if stage < len(resume) else None)
-        history.append(res)
-        pol = res.policy
-    return pol, history
 
 
 def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGaussianPolicy, dict]:
@@ -433,11 +382,6 @@ def _bag_traces(sc: Scenario) -> tuple[np.ndarray | None, np.ndarray | None]:
     return out[0], out[1]
 
 
-def _run_seed_job(args):
-    sc, seed, theta, sigma = args
-    return sc.name, run_seed(sc, seed, LinearGaussianPolicy(np.asarray(theta), sigma))
-
-
 def summarise(sc: Scenario, runs: list[dict]) -> dict:
     """Per row: start/final J, success rate, log₁₀ cost ratio, episodes to 2·J*; per mapping row:
     paired comparisons with the control at iteration 0. Every entry is ``{mean, ci95, median, n}``."""
@@ -487,118 +431,3 @@ def summarise(sc: Scenario, runs: list[dict]) -> dict:
         "line8_curriculum": list(line8_config(sc).init_horizons), "rows": out_rows, "comparisons": comparisons,
         "failures": {row: sum(row in r["failures"] for r in runs) for row in rows},
     }
-
-
-# ----------------------------------------------------------------------------- the suite
-
-def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False, out: Path,
-              jobs: int = 1, sweep: bool = True, procrustes_study: bool = True, first_seed: int = 0,
-              log=print) -> dict:
-    """Run the scenarios, write ``results.json``, ``curves.csv`` and the plots into ``out``."""
-    from . import plots, studies
-
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    scenarios = [load_scenario(n, quick=quick) for n in names]
-    policies = {}
-    for sc in scenarios:
-        log(f"[{sc.name}] source policy ({sc.source_policy.method}) ...")
-        policies[sc.name] = source_policy(sc, log=log)
-        info = policies[sc.name][1]
-        log(f"[{sc.name}] π*_S return {info['return']:.4g} (LQR {info['lqr_return']:.4g}, ratio {info['ratio_to_lqr']:.3f})")
-    jobs_list = []
-    for sc in scenarios:
-        n = seeds if seeds is not None else sc.seeds
-        pol = policies[sc.name][0]
-        jobs_list += [(sc, s, pol.theta.tolist(), pol.sigma.tolist()) for s in range(first_seed, first_seed + n)]
-    runs: dict[str, list[dict]] = {sc.name: [] for sc in scenarios}
-    done = 0
-    t_runs0 = time.perf_counter()
-
-    def collect(name, r):
-        nonlocal done
-        done += 1
-        runs[name].append(r)
-        note = "".join(f"  {row} FAILED: {msg}" for row, msg in r["failures"].items())
-        starts = "  ".join(f"{row} {_start_of(rec):.3g}" for row, rec in r["rows"].items())
-        log(f"[{name}] seed {r['seed']}: J(θ0) {starts}  J* {r['j_star']:.3g}  "
-            f"({done}/{len(jobs_list)}, {time.perf_counter() - t0:.0f} s){note}")
-
-    if jobs > 1:
-        with ProcessPoolExecutor(max_workers=jobs) as ex:
-            for name, r in ex.map(_run_seed_job, jobs_list):
-                collect(name, r)
-    else:
-        for job in jobs_list:
-            collect(*_run_seed_job(job))
-    results: dict[str, Any] = {"scenarios": {}, "quick": quick, "first_seed": first_seed, "jobs": jobs,
-                               "command": " ".join(["maxdt", *(_portable(a) for a in sys.argv[1:])])}
-    for sc in scenarios:
-        rs = sorted(runs[sc.name], key=lambda r: r["seed"])
-        summary = summarise(sc, rs)
-        summary["source_policy"] = policies[sc.name][1]
-        summary["per_seed"] = [{**{k: v for k, v in r.items() if k != "rows"},
-                                "rows": {row: {k: v for k, v in rec.items() if k not in ("episodes", "curve")}
-                                         for row, rec in r["rows"].items()}} for r in rs]
-        results["scenarios"][sc.name] = summary
-        runs[sc.name] = rs
-    t_runs = time.perf_counter() - t_runs0
-    _write_curves(out / "curves.csv", runs)
-    plots.plot_suite(out, scenarios, runs, {sc.name: sc.transfer.aligner['name'] for sc in scenarios})
-    if sweep:
-        results["sample_sweep"] = studies.sample_sweep(out, quick=quick, jobs=jobs, log=log,
-                                                       seeds=2 if quick else 5, first_seed=first_seed)
-    if procrustes_study:
-        results["procrustes_study"] = studies.procrustes_study(out, quick=quick, jobs=jobs, log=log, seed=first_seed)
-    results["wall_time"] = time.perf_counter() - t0
-    results["throughput"] = _throughput(scenarios, runs, t_runs)
-    (out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=True))
-    log(f"wrote {out / 'results.json'} in {results['wall_time']:.0f} s")
-    return results
-
-
-def _throughput(scenarios, runs, wall: float, batch: int = 1024) -> dict:
-    """The scenarios' env-steps/s (all rows, both domains, per wall second of the seed runs) beside the
-    raw batched step rate of each target system at ``batch`` rows, measured now on this machine."""
-    steps = sum(r.get("env_steps", 0) for rs in runs.values() for r in rs)
-    raw = {}
-    for sc in scenarios:
-        system = sc.target.build()
-        if system.name in raw:
-            continue
-        s = system.sample_start(np.random.default_rng(0), batch)
-        a = np.zeros((batch, system.action_dim))
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < 0.5:
-            system.step_unchecked(s, a)
-            n += 1
-        raw[system.name] = batch * n / (time.perf_counter() - t0)
-    return {"env_steps": int(steps), "seed_runs_wall_time": wall, "env_steps_per_s": steps / wall if wall else 0.0,
-            "raw_step_rate_at_batch": batch, "raw_env_steps_per_s_one_core": raw}
-
-
-def _start_of(rec: dict) -> float:
-    return rec["curve"][rec["episodes"].index(rec["start_episodes"])]
-
-
-def _portable(arg: str) -> str:
-    """A command-line argument without this machine's home or temp folders in it."""
-    p = Path(arg)
-    if p.is_absolute():
-        try:
-            return str(p.relative_to(Path.cwd()))
-        except ValueError:
-            return p.name if p.exists() else arg
-    return arg
-
-
-def _write_curves(path: Path, runs: dict[str, list[dict]]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["scenario", "seed", "row", "target_episodes", "return"])
-        for name, rs in runs.items():
-            for r in rs:
-                for row, rec in r["rows"].items():
-                    for e, v in zip(rec["episodes"], rec["curve"]):
-                        w.writerow([name, r["seed"], row, e, repr(float(v))])

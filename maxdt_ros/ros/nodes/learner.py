@@ -155,7 +155,7 @@ def _make_node_class():
     from ...core.pg import PGResult, evaluate, policy_gradient
     from ...core.policy import LinearGaussianPolicy
     from ...core.transfer import initial_policy, initialise_target, rng_streams, sample_traces
-    from ...experiments.suite import train_source_policy
+    from ...core.source_policy import train_source_policy
     from .. import qos
     from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg, progress_to_msg, trajectories_to_msg
     from ..ros_env import RosEnv
