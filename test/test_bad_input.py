@@ -168,8 +168,9 @@ def target_learner_graph(tmp_path_factory):
     (tmp / "scenario.yaml").write_text(yaml.safe_dump(scenario_dict(sc), sort_keys=False))
     plan = {n.key: n for n in plan_nodes(exp, sc, tmp)}
     plan["target_learner"].parameters.update(progress_subscribers=0, checkpoint_file="", results_file="")
+    # aligner uma: its k-NN geometry needs k+1 points (the scenario's default aligner may need fewer)
     plan["alignment"].parameters.update(n_source=1, n_target=1, source_topic="/bad/source",
-                                        target_topic="/bad/target", output_topic="/bad/chi_s")
+                                        target_topic="/bad/target", output_topic="/bad/chi_s", aligner="uma")
     g = Graph(tmp / "logs")
     try:
         procs = {}
