@@ -230,3 +230,19 @@ def test_sigint_twice_shuts_down_cleanly(graph):
     rc = proc.proc.wait(timeout=10)
     assert rc == 0, proc.log_text()
     assert "Traceback" not in proc.log_text()
+
+
+def test_sigint_to_idle_lockstep_simulators_is_a_clean_shutdown(graph):
+    """A SIGINT that shuts the context down under the hot loop's wait or take (rcl then raises
+    RCLError) is a shutdown, exit 0, never 'during start-up' or a traceback (issue 14, item 8)."""
+    g = graph
+    procs = [g.start("simulator", namespace=f"/idle{i}", parameters={"system": "cart_pole"}) for i in range(4)]
+    for i in range(4):
+        g.wait_for_service(Reset, f"/idle{i}/reset")
+    for p in procs:
+        p.send_signal(signal.SIGINT)
+    for p in procs:
+        assert p.proc.wait(timeout=15) == 0, p.log_text()
+        log = p.log_text()
+        assert "start-up" not in log and "Traceback" not in log, log
+        assert "exiting" in log
