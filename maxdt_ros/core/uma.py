@@ -612,6 +612,78 @@ def _regularise(B: np.ndarray, reg: float) -> tuple[np.ndarray, float]:
     return B + eps * np.eye(B.shape[0]), eps
 
 
+def _positive(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return v
+
+
+def _check_d(d, m_s: int, m_t: int) -> int:
+    if d is None:
+        d = min(m_s, m_t)
+    if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 1:
+        raise ValueError(f"d must be a positive integer, got {d!r}")
+    if d > min(m_s, m_t):
+        raise ValueError(f"d = {d} exceeds min(m_S, m_T) = min({m_s}, {m_t}) = {min(m_s, m_t)}")
+    return int(d)
+
+
+def _cross_term(Xs, Xt, gs, gt, k, scale, top_q, n_jobs):
+    """Eq. 5's cross term: Γ1 (row sums of W), Γ4 (column sums) and X_Sᵀ W X_T. The exact dense W
+    is streamed tile by tile and never stored; ``top_q`` keeps q matches per source point."""
+    kern = _CrossKernel(gs, gt, k, scale, n_jobs)
+    if top_q is None:
+        g1, g4, WX = kern.stream(Xt)
+        return g1, g4, Xs.T @ WX
+    Wq = _csr(*kern.top_q(min(_check_q(top_q), Xt.shape[0])), Xt.shape[0])
+    return np.asarray(Wq.sum(axis=1)).ravel(), np.asarray(Wq.sum(axis=0)).ravel(), Xs.T @ (Wq @ Xt)
+
+
+def _joint_problem(Xs, Xt, Ws, Wt, g1, g4, cross, mu, constraint, reg):
+    """Z L Zᵀ (Eq. 5) and Z D Zᵀ (Eq. 6) of the generalized eigenproblem, in feature space.
+
+    Returns A, B (regularised), the unregularised diagonal blocks of B, and the ridges used.
+    """
+    ds, dt = np.asarray(Ws.sum(axis=1)).ravel(), np.asarray(Wt.sum(axis=1)).ravel()
+    # X^T L X for L = diag(deg) - W, plus the mu*Gamma diagonal terms of Eq. 5.
+    A_ss = (Xs * (ds + mu * g1)[:, None]).T @ Xs - Xs.T @ (Ws @ Xs)
+    A_tt = (Xt * (dt + mu * g4)[:, None]).T @ Xt - Xt.T @ (Wt @ Xt)
+    A = np.block([[A_ss, -mu * cross], [-mu * cross.T, A_tt]])
+    A = 0.5 * (A + A.T)
+    # D of Eq. 6: the within-domain degrees; "joint" adds the cross degrees mu*Gamma.
+    cs_, ct_ = (mu * g1, mu * g4) if constraint == "joint" else (0.0, 0.0)
+    B_data_s = (Xs * (ds + cs_)[:, None]).T @ Xs
+    B_data_t = (Xt * (dt + ct_)[:, None]).T @ Xt
+    B_ss, reg_s = _regularise(B_data_s, reg)
+    B_tt, reg_t = _regularise(B_data_t, reg)
+    B = scipy.linalg.block_diag(0.5 * (B_ss + B_ss.T), 0.5 * (B_tt + B_tt.T))
+    return A, B, scipy.linalg.block_diag(B_data_s, B_data_t), (reg_s, reg_t)
+
+
+def _embedding_vectors(Xs, Xt, zeta, B_data, d: int):
+    """The d smallest non-trivial eigenvectors (see :func:`align`'s Notes) and the trivial mask.
+
+    Trivial: the embedding is constant over all points, or it is ~0 and the B-normalisation of
+    zeta comes from the ridge alone (a direction the data do not span).
+    """
+    m_s = Xs.shape[1]
+    emb = np.concatenate([Xs @ zeta[:m_s], Xt @ zeta[m_s:]], axis=0)
+    energy = np.einsum("ij,ij->j", zeta, B_data @ zeta)
+    trivial = emb.std(axis=0) <= 1e-9 * np.sqrt(np.mean(emb**2, axis=0))
+    trivial |= energy <= 1e-6
+    keep = np.flatnonzero(~trivial)
+    if keep.size < d:
+        raise ValueError(
+            f"d = {d} but only {keep.size} non-trivial eigenvectors exist "
+            f"({int(trivial.sum())} of {zeta.shape[1]} give a constant embedding)"
+        )
+    return keep[:d], trivial
+
+
 def align(
     X_source,
     X_target,
@@ -698,35 +770,15 @@ def align(
     and alpha_T do and are therefore identical across runs.
     """
     t_start = time.perf_counter()
-    k = _check_k(k)
-    scale = _check_scale(scale)
-    try:
-        mu = float(mu)
-    except (TypeError, ValueError):
-        raise ValueError(f"mu must be a positive number, got {mu!r}") from None
-    if not (np.isfinite(mu) and mu > 0):
-        raise ValueError(f"mu must be a positive finite number, got {mu!r}")
+    k, scale, mu, reg = _check_k(k), _check_scale(scale), _positive(mu, "mu"), _positive(reg, "reg")
     if graph not in GRAPHS:
         raise ValueError(f"graph must be one of {GRAPHS}, got {graph!r}")
     if constraint not in ("within", "joint"):
         raise ValueError(f"constraint must be 'within' or 'joint', got {constraint!r}")
-    try:
-        reg = float(reg)
-    except (TypeError, ValueError):
-        raise ValueError(f"reg must be a positive number, got {reg!r}") from None
-    if not (np.isfinite(reg) and reg > 0):
-        raise ValueError(f"reg must be a positive finite number, got {reg!r}")
     Xs_raw = _check_points(X_source, k, "X_source")
     Xt_raw = _check_points(X_target, k, "X_target")
     (n_s, m_s), (n_t, m_t) = Xs_raw.shape, Xt_raw.shape
-    if d is None:
-        d = min(m_s, m_t)
-    if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 1:
-        raise ValueError(f"d must be a positive integer, got {d!r}")
-    d = int(d)
-    if d > min(m_s, m_t):
-        raise ValueError(f"d = {d} exceeds min(m_S, m_T) = min({m_s}, {m_t}) = {min(m_s, m_t)}")
-
+    d = _check_d(d, m_s, m_t)
     off_s = Xs_raw.mean(axis=0) if center else np.zeros(m_s)
     off_t = Xt_raw.mean(axis=0) if center else np.zeros(m_t)
     Xs, Xt = Xs_raw - off_s, Xt_raw - off_t
@@ -735,86 +787,34 @@ def align(
     t0 = time.perf_counter()
     gs, gt = _geometry(Xs, k), _geometry(Xt, k)
     timings["geometry_seconds"] = time.perf_counter() - t0
-
-    # Cross term of Eq. 5: Gamma1 = row sums, Gamma4 = column sums, X_S^T W X_T. The exact
-    # dense W is streamed tile by tile and never stored; top_q keeps q matches per row.
     t0 = time.perf_counter()
-    kern = _CrossKernel(gs, gt, k, scale, n_jobs)
-    if top_q is None:
-        g1, g4, WX = kern.stream(Xt)
-        cross = Xs.T @ WX
-    else:
-        Wq = _csr(*kern.top_q(min(_check_q(top_q), n_t)), n_t)
-        g1 = np.asarray(Wq.sum(axis=1)).ravel()
-        g4 = np.asarray(Wq.sum(axis=0)).ravel()
-        cross = Xs.T @ (Wq @ Xt)
+    g1, g4, cross = _cross_term(Xs, Xt, gs, gt, k, scale, top_q, n_jobs)
     timings["w_seconds"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
-    Ws = _within_graph(Xs, gs, k, graph, scale)
-    Wt = _within_graph(Xt, gt, k, graph, scale)
-    ds = np.asarray(Ws.sum(axis=1)).ravel()
-    dt = np.asarray(Wt.sum(axis=1)).ravel()
+    Ws, Wt = _within_graph(Xs, gs, k, graph, scale), _within_graph(Xt, gt, k, graph, scale)
     timings["graph_seconds"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
-    # X^T L X for L = diag(deg) - W, plus the mu*Gamma diagonal terms of Eq. 5.
-    A_ss = (Xs * (ds + mu * g1)[:, None]).T @ Xs - Xs.T @ (Ws @ Xs)
-    A_tt = (Xt * (dt + mu * g4)[:, None]).T @ Xt - Xt.T @ (Wt @ Xt)
-    A = np.block([[A_ss, -mu * cross], [-mu * cross.T, A_tt]])
-    A = 0.5 * (A + A.T)
-    # D of Eq. 6: the within-domain degrees; "joint" adds the cross degrees mu*Gamma.
-    cs_, ct_ = (mu * g1, mu * g4) if constraint == "joint" else (0.0, 0.0)
-    B_data_s = (Xs * (ds + cs_)[:, None]).T @ Xs
-    B_data_t = (Xt * (dt + ct_)[:, None]).T @ Xt
-    B_ss, reg_s = _regularise(B_data_s, reg)
-    B_tt, reg_t = _regularise(B_data_t, reg)
-    B_ss, B_tt = 0.5 * (B_ss + B_ss.T), 0.5 * (B_tt + B_tt.T)
-    B = scipy.linalg.block_diag(B_ss, B_tt)
+    A, B, B_data, (reg_s, reg_t) = _joint_problem(Xs, Xt, Ws, Wt, g1, g4, cross, mu, constraint, reg)
     lam, zeta = scipy.linalg.eigh(A, B)
-
-    # Trivial (see Notes): the embedding is constant over all points, or it is ~0 and the
-    # B-normalisation of zeta comes from the ridge alone (a direction the data do not span).
-    emb = np.concatenate([Xs @ zeta[:m_s], Xt @ zeta[m_s:]], axis=0)
-    energy = np.einsum("ij,ij->j", zeta, scipy.linalg.block_diag(B_data_s, B_data_t) @ zeta)
-    trivial = emb.std(axis=0) <= 1e-9 * np.sqrt(np.mean(emb**2, axis=0))
-    trivial |= energy <= 1e-6
-    keep = np.flatnonzero(~trivial)
-    if keep.size < d:
-        raise ValueError(
-            f"d = {d} but only {keep.size} non-trivial eigenvectors exist "
-            f"({int(trivial.sum())} of {zeta.shape[1]} give a constant embedding)"
-        )
-    sel = keep[:d]
+    sel, trivial = _embedding_vectors(Xs, Xt, zeta, B_data, d)
     Z = _sign_flip(zeta[:, sel])
     alpha_s, alpha_t = Z[:m_s].copy(), Z[m_s:].copy()
     chi_s = np.linalg.pinv(alpha_t.T) @ alpha_s.T
     chi_s_pinv = np.linalg.pinv(alpha_s.T) @ alpha_t.T
     timings["eigen_seconds"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
     p_s = local_procrustes(Xs, Xs @ alpha_s, neighbours=gs.neighbours, scaling=True)
     p_t = local_procrustes(Xt, Xt @ alpha_t, neighbours=gt.neighbours, scaling=True)
-    pooled = np.concatenate([p_s, p_t])
-    pooled = pooled[np.isfinite(pooled)]
     timings["procrustes_seconds"] = time.perf_counter() - t0
     timings["align_seconds"] = time.perf_counter() - t_start
 
+    pooled = np.concatenate([p_s, p_t])
+    pooled = pooled[np.isfinite(pooled)]
     metadata = {
-        "source_domain": str(source_domain),
-        "target_domain": str(target_domain),
-        "source_dim": m_s,
-        "target_dim": m_t,
-        "n_source": n_s,
-        "n_target": n_t,
-        "k": k,
-        "mu": mu,
-        "d": d,
-        "scale": scale,
-        "graph": graph,
-        "top_q": None if top_q is None else int(top_q),
-        "constraint": constraint,
-        "center": bool(center),
+        "source_domain": str(source_domain), "target_domain": str(target_domain),
+        "source_dim": m_s, "target_dim": m_t, "n_source": n_s, "n_target": n_t,
+        "k": k, "mu": mu, "d": d, "scale": scale, "graph": graph,
+        "top_q": None if top_q is None else int(top_q), "constraint": constraint, "center": bool(center),
         "feature_map": str(feature_map),
         "procrustes": float(pooled.mean()) if pooled.size else float("nan"),
         "procrustes_source": float(np.nanmean(p_s)) if np.isfinite(p_s).any() else float("nan"),
@@ -822,9 +822,7 @@ def align(
         "eigenvalues": [float(v) for v in lam[sel]],
         "n_trivial": int(trivial[: sel[-1] + 1].sum()),
         "alpha_rank": [int(np.linalg.matrix_rank(alpha_s)), int(np.linalg.matrix_rank(alpha_t))],
-        "reg_source": reg_s,
-        "reg_target": reg_t,
-        "timings": timings,
+        "reg_source": reg_s, "reg_target": reg_t, "timings": timings,
     }
     return InterStateMapping(
         chi_s, chi_s_pinv, alpha_s, alpha_t, source_offset=off_s, target_offset=off_t, metadata=metadata
