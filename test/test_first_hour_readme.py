@@ -114,3 +114,22 @@ def test_shipped_params_files_agree_with_each_other():
     src = yaml.safe_load((cfg / "simulator_mass_spring_damper.yaml").read_text())["/**/simulator"]["ros__parameters"]
     assert {k: float(v) for k, v in src["params"].items()} == sc.source.build().params
     assert len({learners[k]["ros__parameters"]["scenario"] for k in learners}) == 1
+
+
+def test_a_waiting_target_learner_says_what_it_waits_for(graph):
+    """Its traces published, the target learner waits for chi_S (no alignment node here) and
+    says so, with the publisher count, as a WARN (item 2)."""
+    g = graph
+    g.start("simulator", namespace="/target_sim", params_file=REPO / "config" / "simulator_sm_to_sm_target.yaml")
+    learner = g.start("learner", namespace="/target", params_file=REPO / "config" / "learner.yaml",
+                      parameters={"results_file": ""})
+    needle = "waiting for inter-state mapping on /alignment/chi_s (0 publisher(s) so far)"
+    deadline = time.monotonic() + 60
+    while needle not in learner.log_text():
+        assert time.monotonic() < deadline, learner.log_text()
+        assert learner.alive(), learner.log_text()
+        try:
+            learner.proc.wait(timeout=0.1)  # wakes at once if it exits; never a blind sleep
+        except subprocess.TimeoutExpired:
+            pass
+    assert "[WARN]" in learner.log_text()
