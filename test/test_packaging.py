@@ -166,7 +166,7 @@ def test_interface_messages_import_and_serialize():
         InterStateMapping: {'source_domain', 'target_domain', 'source_dim', 'target_dim', 'd',
                             'k', 'mu', 'chi_s', 'chi_s_pinv', 'alpha_s', 'alpha_t',
                             'source_offset', 'target_offset', 'procrustes', 'feature_map',
-                            'n_source_points', 'n_target_points'},
+                            'n_source_points', 'n_target_points', 'aligner', 'metadata_json'},
         PolicyParameters: {'system', 'role', 'iteration', 'n_features', 'k', 'theta', 'sigma',
                            'feature_map'},
         LearningProgress: {'role', 'phase', 'iteration', 'total_iterations', 'mean_return',
