@@ -96,10 +96,15 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
         for ax, sc in zip(axes[0], group):
             rs = runs[sc.name]
             for row in rs[0]["rows"]:
-                x = np.asarray(rs[0]["rows"][row]["episodes"], dtype=float)
-                y = np.array([log_cost_ratio(r["rows"][row]["curve"], r["j_star"]) for r in rs])
+                # a row's curve starts where its own policy is first evaluated (θ0, after the
+                # episodes line 8 and the alignment spent): no line is drawn across that budget
+                rec0 = rs[0]["rows"][row]
+                i0 = rec0["episodes"].index(rec0.get("start_episodes", rec0["episodes"][0]))
+                x = np.asarray(rec0["episodes"][i0:], dtype=float)
+                y = np.array([log_cost_ratio(r["rows"][row]["curve"][i0:], r["j_star"]) for r in rs])
                 mean, ci = t_interval(y)
-                (line,) = ax.plot(x, mean, STYLES.get(row, "-"), label=_label(row, (default_aligner or {}).get(sc.name)))
+                (line,) = ax.plot(x, mean, STYLES.get(row, "-"), marker="o" if i0 else None, markevery=[0],
+                                  markersize=3, label=_label(row, (default_aligner or {}).get(sc.name)))
                 if y.shape[0] > 1:
                     ax.fill_between(x, mean - ci, mean + ci, color=line.get_color(), alpha=0.15, linewidth=0)
                 handles.setdefault(line.get_label(), line)
@@ -134,6 +139,9 @@ def replot(out) -> list[Path]:
     scenarios, by_name = [], {}
     for name, s in res["scenarios"].items():
         scenarios.append(SimpleNamespace(name=name, kind=s["kind"]))
-        j_star = {p["seed"]: p["j_star"] for p in s["per_seed"]}
-        by_name[name] = [{**r, "j_star": j_star[seed]} for seed, r in sorted(runs.get(name, {}).items())]
+        per_seed = {p["seed"]: p for p in s["per_seed"]}
+        for seed, r in runs.get(name, {}).items():
+            for row, rec in r["rows"].items():
+                rec["start_episodes"] = per_seed[seed]["rows"][row]["start_episodes"]
+        by_name[name] = [{**r, "j_star": per_seed[seed]["j_star"]} for seed, r in sorted(runs.get(name, {}).items())]
     return plot_suite(out, scenarios, by_name, {n: s.get("default_aligner") for n, s in res["scenarios"].items()})
