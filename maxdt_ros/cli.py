@@ -153,7 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_report)
 
     # their modules import no third-party package (rclpy, rosbags) until a command runs
-    from . import bag_cli, orchestrator
+    from . import bag_cli
+    from .ros import orchestrator
 
     orchestrator.register_run(sub)  # `maxdt run`
     bag_cli.register_align(sub)  # `maxdt align`

@@ -128,7 +128,7 @@ def markdown_table() -> str:
     ("scenario: sm_to_sm\n", "name: required key missing"),
 ])
 def test_graph_experiment_file_errors_name_the_key_and_the_expected_type(tmp_path, text, message):
-    from maxdt_ros.orchestrator import EXIT_CONFIG, run_experiment
+    from maxdt_ros.ros.orchestrator import EXIT_CONFIG, run_experiment
 
     path = tmp_path / "bad.yaml"
     path.write_text(text)
@@ -140,7 +140,7 @@ def test_graph_experiment_file_errors_name_the_key_and_the_expected_type(tmp_pat
 
 
 def test_resume_of_a_folder_that_is_not_a_run(tmp_path):
-    from maxdt_ros.orchestrator import EXIT_CONFIG, run_experiment
+    from maxdt_ros.ros.orchestrator import EXIT_CONFIG, run_experiment
 
     lines: list[str] = []
     rc, _ = run_experiment(None, tmp_path, resume=tmp_path, log=lines.append)
@@ -161,7 +161,7 @@ def target_learner_graph(tmp_path_factory):
     alignment node, from the orchestrator's own plan and parameter files."""
     import yaml
 
-    from maxdt_ros.orchestrator import load_graph_experiment, plan_nodes, scenario_dict, write_params_file
+    from maxdt_ros.ros.orchestrator import load_graph_experiment, plan_nodes, scenario_dict, write_params_file
 
     tmp = tmp_path_factory.mktemp("bad_input")
     exp, sc, _ = load_graph_experiment("tiny")

@@ -428,7 +428,7 @@ def test_graph_experiment_with_a_source_bag_gives_the_alignment_node_its_absolut
     source_optimal, the scenario's source system, the first n_S traces."""
     import yaml
 
-    from maxdt_ros.orchestrator import load_graph_experiment, plan_nodes
+    from maxdt_ros.ros.orchestrator import load_graph_experiment, plan_nodes
 
     cfg = yaml.safe_load((REPO / "config" / "graph" / "tiny.yaml").read_text())
     cfg["overrides"]["source_bag"] = "recorded/bag"
@@ -439,6 +439,6 @@ def test_graph_experiment_with_a_source_bag_gives_the_alignment_node_its_absolut
     al = {n.key: n for n in plan_nodes(exp, sc, tmp_path / "run")}["alignment"].parameters
     assert al["source_bag"] == str(tmp_path / "recorded" / "bag") and "target_bag" not in al
     assert (al["source_system"], al["n_source"]) == (sc.source.system, sc.transfer.n_source)
-    from maxdt_ros.ros.nodes.alignment import PARAMETERS
+    from maxdt_ros.ros.nodes.alignment_params import PARAMETERS
 
     assert {p.name: p.default for p in PARAMETERS}["source_bag_role"] == "source_optimal"

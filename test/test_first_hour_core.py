@@ -70,13 +70,13 @@ def test_policy_parameters_documents_the_roles_sent():
     import re
     from pathlib import Path
 
-    from maxdt_ros.ros.nodes.learner import PARAMETERS
+    from maxdt_ros.ros.nodes.learner_params import PARAMETERS
 
     repo = Path(__file__).resolve().parents[1]
     msg = (repo / "msg_defs" / "msg" / "PolicyParameters.msg").read_text()
     line = next(ln for ln in msg.splitlines() if ln.startswith("string role"))
     documented = set(re.findall(r"[a-z_]+", line.split("#", 1)[1]))
-    learner = (repo / "maxdt_ros" / "ros" / "nodes" / "learner.py").read_text()
+    learner = "".join((repo / "maxdt_ros" / "ros" / "nodes" / f).read_text() for f in ("learner.py", "learner_roles.py"))
     literal = set(re.findall(r'policy_to_msg\([^)]*role="([a-z_]+)"', learner))
     role_param = next(p for p in PARAMETERS if p.name == "role")
     sent = literal | {r for r in ("source", "target", "baseline") if role_param.check(r) is None}

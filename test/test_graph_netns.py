@@ -24,7 +24,7 @@ import pytest
 from ros_util import (assert_same_numbers, experiment_file, graph_numbers, in_process_numbers,  # noqa: E402
                       orchestrator_command, processes_with_env, run_dir_of, wait_for_log)
 
-from maxdt_ros.orchestrator import load_graph_experiment  # noqa: E402
+from maxdt_ros.ros.orchestrator import load_graph_experiment  # noqa: E402
 from maxdt_ros.ros.process import NodeProcess, claim_domain, node_env, stop_all  # noqa: E402
 
 

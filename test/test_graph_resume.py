@@ -18,7 +18,7 @@ import pytest
 from ros_util import (assert_same_numbers, domain_of, experiment_file, graph_numbers, in_process_numbers,  # noqa: E402
                       processes_with_env, run_dir_of, start_orchestrator, wait_for_file, wait_for_log, wait_gone)
 
-from maxdt_ros.orchestrator import load_graph_experiment  # noqa: E402
+from maxdt_ros.ros.orchestrator import load_graph_experiment  # noqa: E402
 from maxdt_ros.ros.process import stop_all  # noqa: E402
 
 ITERATIONS = 12

@@ -24,7 +24,7 @@ from maxdt_ros.core.policy import LinearGaussianPolicy  # noqa: E402
 from maxdt_ros.core.systems import make_system  # noqa: E402
 from maxdt_ros.core.transfer import TransferConfig, learn_mapping, rng_streams, run_maxdt, sample_traces  # noqa: E402
 from maxdt_ros.experiments.suite import source_policy  # noqa: E402
-from maxdt_ros.orchestrator import load_graph_experiment  # noqa: E402
+from maxdt_ros.ros.orchestrator import load_graph_experiment  # noqa: E402
 from maxdt_ros.ros import qos  # noqa: E402
 from maxdt_ros.ros.convert import msg_to_mapping, trajectories_to_msg  # noqa: E402
 

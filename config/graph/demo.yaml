@@ -1,5 +1,5 @@
 # Mass-spring-damper -> heavier, stiffer one (sm_to_sm, the paper-scale budgets of its scenario file) as a graph: 3 simulators, 3 learners, alignment.
-# `maxdt run demo` (or `make demo`); under a minute here. Keys: see maxdt_ros/orchestrator.py (GraphExperiment).
+# `maxdt run demo` (or `make demo`); under a minute here. Keys: see maxdt_ros/ros/orchestrator/experiment.py (GraphExperiment).
 name: demo
 description: MAXDT-PG over the ROS 2 graph on the same-domain mass-spring-damper scenario, the scenario's budgets
 scenario: sm_to_sm          # config/experiments/sm_to_sm.yaml

@@ -1,5 +1,10 @@
 """The nodes of the graph, each a thin rclpy Node over the core plus a ``main()``.
 
+Each node module (``simulator``, ``alignment``, ``learner``, ``recorder``) defines its
+``class XNode(Node)`` at module level and ``main(args=None)``, as ros2/examples do; its name,
+summary and parameter table live beside it in ``<node>_params.py``, which imports no rclpy (tests,
+tools and ``--help`` read them). The learner's three roles are classes in ``learner_roles.py``.
+
 :func:`run_node` is the shared ``main()`` body (the ros2/examples shape): ``--help`` without
 starting ROS; ``rclpy.init``; build the node; refuse parameters it does not declare (naming the
 closest declared one) and ``use_sim_time`` (see :mod:`maxdt_ros.ros.params`); run it; on SIGINT (once or twice) or SIGTERM destroy
@@ -15,25 +20,11 @@ import sys
 import traceback
 from typing import Callable
 
-__all__ = ["run_node", "critical", "signal_received", "BackgroundSpin", "lazy_node", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
+__all__ = ["run_node", "critical", "signal_received", "BackgroundSpin", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_PARAMETER = 2
-
-
-def lazy_node(make_class: Callable[[], type], doc: str = "") -> Callable[..., object]:
-    """A factory for a node class built on first use (by ``make_class``), so that importing a
-    node module, and ``--help``, need no rclpy."""
-    built: list = []
-
-    def factory(**kwargs):
-        if not built:
-            built.append(make_class())
-        return built[0](**kwargs)
-
-    factory.__doc__ = doc or make_class.__doc__
-    return factory
 
 
 class BackgroundSpin:

@@ -40,49 +40,18 @@ import json
 import time
 
 import numpy as np
+from rclpy.node import Node
+from std_msgs.msg import String
 
-from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
-from . import lazy_node
+from maxdt_interfaces.msg import InterStateMapping as MappingMsg, TrajectoryBatch
 
-NODE_NAME = "alignment"
-SUMMARY = ("Aggregate source and target trajectories and publish the inter-state mapping chi_S learned by the "
-           "core's unsupervised manifold alignment (latched).")
-
-PARAMETERS = [
-    Param("source_topic", "/source/trajectories", "str", "TrajectoryBatch topic of the source traces"),
-    Param("target_topic", "/target/trajectories", "str", "TrajectoryBatch topic of the target traces"),
-    Param("output_topic", "/alignment/chi_s", "str", "InterStateMapping topic (latched)"),
-    Param("n_source", 20, "int", "n_S: source traces to aggregate before aligning", lambda v: None if v >= 1
-          else "must be >= 1"),
-    Param("n_target", 10, "int", "n_T: target traces to aggregate before aligning", lambda v: None if v >= 1
-          else "must be >= 1"),
-    Param("source_bag", "", "str", "read the source traces from this bag (or run folder) instead of source_topic"),
-    Param("target_bag", "", "str", "read the target traces from this bag (or run folder) instead of target_topic"),
-    Param("source_bag_role", "source_optimal", "str", "role of the source traces in source_bag; empty: any"),
-    Param("target_bag_role", "target_random", "str", "role of the target traces in target_bag; empty: any"),
-    Param("source_bag_topic", "", "str", "TrajectoryBatch topic in source_bag; empty: every trajectory topic"),
-    Param("target_bag_topic", "", "str", "TrajectoryBatch topic in target_bag; empty: every trajectory topic"),
-    Param("source_system", "", "str", "source system name; empty: taken from the trajectories"),
-    Param("target_system", "", "str", "target system name; empty: taken from the trajectories"),
-    Param("k", 4, "int", "neighbours of the local geometry (see core.uma.align)", lambda v: None if 1 <= v <= 8
-          else "must be in [1, 8]"),
-    Param("mu", 1.0, "float", "weight of the cross-domain term", positive),
-    Param("d", 0, "int", "latent dimension; 0 = min(m_S, m_T)", lambda v: None if v >= 0 else "must be >= 0"),
-    Param("graph", "heat", "str", "within-domain graphs", one_of("heat", "geometry")),
-    Param("top_q", 0, "int", "keep the q strongest cross matches per source point; 0 = dense W",
-          lambda v: None if v >= 0 else "must be >= 0"),
-    Param("scale", 1.0, "float", "distance scale of W", positive),
-    Param("constraint", "joint", "str", "D of Eq. 6", one_of("within", "joint")),
-    Param("center", False, "bool", "centre each domain's points first (affine chi_S)"),
-    Param("stride", 1, "int", "keep every stride-th state of each trace", lambda v: None if v >= 1
-          else "must be >= 1"),
-    Param("aligner", "uma", "str", "aligner of core.align (uma, dynamics, gw, anchored)"),
-    Param("aligner_params", "", "str", "the aligner's parameters as a JSON/YAML mapping string; empty: defaults"),
-    Param("mapping_file", "", "str", "publish this InterStateMapping .npz instead of aligning"),
-    Param("max_wait", 0.0, "float", "seconds to wait for enough traces before failing; 0 = forever", nonnegative),
-    Param("exit_after", 0, "int", "exit (code 0) after publishing this many mappings; 0 = keep running",
-          lambda v: None if v >= 0 else "must be >= 0"),
-]
+from ...core.systems import make_system, system_names
+from ...core.transfer import learn_mapping
+from .. import qos
+from ..convert import ConversionError, mapping_to_msg, msg_to_trajectories
+from ..params import ParameterError, declare_and_read, help_text
+from . import run_node
+from .alignment_params import NODE_NAME, PARAMETERS, SUMMARY
 
 
 def transfer_config(p: dict):
@@ -174,187 +143,169 @@ class _Domain:
                 f"{', '.join(tr.bags)}{dup}")
 
 
-def _make_node_class():
-    from rclpy.node import Node
-    from std_msgs.msg import String
+class AlignmentNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        p = declare_and_read(self, PARAMETERS)
+        for key in ("source_system", "target_system"):
+            if p[key] and p[key] not in system_names():
+                raise ParameterError(f"parameter '{key}' = {p[key]!r}: unknown system; known: "
+                                     f"{', '.join(system_names())}")
+        self.p = p
+        self.cfg = transfer_config(p)
+        self.domains = {"source": _Domain("source"), "target": _Domain("target")}
+        from ...bags import BagError
 
-    from maxdt_interfaces.msg import InterStateMapping as MappingMsg, TrajectoryBatch
+        self.given = None
+        if p["mapping_file"]:
+            from ...core.mapping import InterStateMapping
 
-    from ...core.systems import make_system, system_names
-    from ...core.transfer import learn_mapping
-    from .. import qos
-    from ..convert import ConversionError, mapping_to_msg, msg_to_trajectories
-
-    class AlignmentNode(Node):
-        def __init__(self, **kwargs) -> None:
-            super().__init__(NODE_NAME, **kwargs)
-            p = declare_and_read(self, PARAMETERS)
-            for key in ("source_system", "target_system"):
-                if p[key] and p[key] not in system_names():
-                    raise ParameterError(f"parameter '{key}' = {p[key]!r}: unknown system; known: "
-                                         f"{', '.join(system_names())}")
-            self.p = p
-            self.cfg = transfer_config(p)
-            self.domains = {"source": _Domain("source"), "target": _Domain("target")}
-            from ...bags import BagError
-
-            self.given = None
-            if p["mapping_file"]:
-                from ...core.mapping import InterStateMapping
-
+            try:
+                self.given = InterStateMapping.load(p["mapping_file"])
+            except (OSError, ValueError) as exc:
+                raise ParameterError(f"parameter 'mapping_file' = {p['mapping_file']!r}: {exc}") from None
+        for key in ("source", "target"):
+            if p[f"{key}_bag"] and self.given is None:
                 try:
-                    self.given = InterStateMapping.load(p["mapping_file"])
-                except (OSError, ValueError) as exc:
-                    raise ParameterError(f"parameter 'mapping_file' = {p['mapping_file']!r}: {exc}") from None
-            for key in ("source", "target"):
-                if p[f"{key}_bag"] and self.given is None:
-                    try:
-                        what = self.domains[key].load_bag(p[f"{key}_bag"], p[f"{key}_bag_role"],
-                                                          p[f"{key}_bag_topic"], p[f"n_{key}"], p[f"{key}_system"])
-                    except (BagError, ValueError) as exc:
-                        raise ParameterError(f"parameter '{key}_bag' = {p[key + '_bag']!r}: {exc}") from None
-                    if self.domains[key].count < p[f"n_{key}"]:
-                        raise ParameterError(f"parameter '{key}_bag' = {p[key + '_bag']!r}: holds "
-                                             f"{self.domains[key].count} {key} traces, n_{key} = {p['n_' + key]}")
-                    self.get_logger().info(f"read {what}")
-            self.published = 0
-            self.last_key = None
-            self.last_error = ""
-            self.rejected = 0
-            self.started = time.monotonic()
-            self._pub = self.create_publisher(MappingMsg, p["output_topic"], qos.LATCHED)
-            self._diag = self.create_publisher(String, "diagnostics", qos.LATCHED)
-            if self.given is not None:
-                self._pub.publish(mapping_to_msg(self.given, stamp=self.get_clock().now().to_msg()))
-                self.published = 1
-                self._publish_diagnostics()
-                self.get_logger().info(f"published chi_S from {p['mapping_file']} ({self.given!r}, aligner "
-                                       f"{self.given.metadata.get('aligner', '?')}) on {p['output_topic']}")
-                return
-            for key in ("source", "target"):
-                if not p[f"{key}_bag"]:
-                    self.create_subscription(TrajectoryBatch, p[f"{key}_topic"],
-                                             lambda m, k=key: self._on_batch(k, m), qos.TRAJECTORIES)
+                    what = self.domains[key].load_bag(p[f"{key}_bag"], p[f"{key}_bag_role"],
+                                                      p[f"{key}_bag_topic"], p[f"n_{key}"], p[f"{key}_system"])
+                except (BagError, ValueError) as exc:
+                    raise ParameterError(f"parameter '{key}_bag' = {p[key + '_bag']!r}: {exc}") from None
+                if self.domains[key].count < p[f"n_{key}"]:
+                    raise ParameterError(f"parameter '{key}_bag' = {p[key + '_bag']!r}: holds "
+                                         f"{self.domains[key].count} {key} traces, n_{key} = {p['n_' + key]}")
+                self.get_logger().info(f"read {what}")
+        self.published = 0
+        self.last_key = None
+        self.last_error = ""
+        self.rejected = 0
+        self.started = time.monotonic()
+        self._pub = self.create_publisher(MappingMsg, p["output_topic"], qos.LATCHED)
+        self._diag = self.create_publisher(String, "diagnostics", qos.LATCHED)
+        if self.given is not None:
+            self._pub.publish(mapping_to_msg(self.given, stamp=self.get_clock().now().to_msg()))
+            self.published = 1
             self._publish_diagnostics()
-            wait = [f"{p['n_' + k]} {k} traces on {p[k + '_topic']}" for k in ("source", "target") if not p[k + "_bag"]]
-            self.get_logger().info((f"waiting for {' and '.join(wait)}" if wait else "both domains from bags")
-                                   + f"; chi_S goes to {p['output_topic']}")
-            self._maybe_align()
+            self.get_logger().info(f"published chi_S from {p['mapping_file']} ({self.given!r}, aligner "
+                                   f"{self.given.metadata.get('aligner', '?')}) on {p['output_topic']}")
+            return
+        for key in ("source", "target"):
+            if not p[f"{key}_bag"]:
+                self.create_subscription(TrajectoryBatch, p[f"{key}_topic"],
+                                         lambda m, k=key: self._on_batch(k, m), qos.TRAJECTORIES)
+        self._publish_diagnostics()
+        wait = [f"{p['n_' + k]} {k} traces on {p[k + '_topic']}" for k in ("source", "target") if not p[k + "_bag"]]
+        self.get_logger().info((f"waiting for {' and '.join(wait)}" if wait else "both domains from bags")
+                               + f"; chi_S goes to {p['output_topic']}")
+        self._maybe_align()
 
-        def _publish_diagnostics(self) -> None:
-            d = {
-                "node": self.get_fully_qualified_name(),
-                "source_traces": self.domains["source"].count,
-                "target_traces": self.domains["target"].count,
-                "source_iteration": self.domains["source"].iteration,
-                "target_iteration": self.domains["target"].iteration,
-                "published": self.published,
-                "rejected_batches": self.rejected,
-                "last_error": self.last_error,
-            }
-            self._diag.publish(String(data=json.dumps(d)))
+    def _publish_diagnostics(self) -> None:
+        d = {
+            "node": self.get_fully_qualified_name(),
+            "source_traces": self.domains["source"].count,
+            "target_traces": self.domains["target"].count,
+            "source_iteration": self.domains["source"].iteration,
+            "target_iteration": self.domains["target"].iteration,
+            "published": self.published,
+            "rejected_batches": self.rejected,
+            "last_error": self.last_error,
+        }
+        self._diag.publish(String(data=json.dumps(d)))
 
-        def _on_batch(self, domain: str, msg) -> None:
-            try:
-                data = msg_to_trajectories(msg)
-                if np.any(data.lengths != data.horizon):
-                    raise ConversionError("padded traces (lengths < horizon) are not supported by the alignment")
-                if not np.all(np.isfinite(data.states)):
-                    raise ConversionError("non-finite states")
-                expected = self.p[f"{domain}_system"]
-                if expected and data.system and data.system != expected:
-                    raise ConversionError(f"system {data.system!r}, expected {expected!r}")
-            except ConversionError as exc:
-                self.rejected += 1
-                self.last_error = f"{domain} batch rejected: {exc}"
-                self.get_logger().error(self.last_error)
-                self._publish_diagnostics()
-                return
-            what = self.domains[domain].add(data)
-            self.get_logger().info(f"{domain} batch of {data.n} traces (H={data.horizon}, iteration "
-                                   f"{data.iteration}, {data.system}): {what}")
+    def _on_batch(self, domain: str, msg) -> None:
+        try:
+            data = msg_to_trajectories(msg)
+            if np.any(data.lengths != data.horizon):
+                raise ConversionError("padded traces (lengths < horizon) are not supported by the alignment")
+            if not np.all(np.isfinite(data.states)):
+                raise ConversionError("non-finite states")
+            expected = self.p[f"{domain}_system"]
+            if expected and data.system and data.system != expected:
+                raise ConversionError(f"system {data.system!r}, expected {expected!r}")
+        except ConversionError as exc:
+            self.rejected += 1
+            self.last_error = f"{domain} batch rejected: {exc}"
+            self.get_logger().error(self.last_error)
             self._publish_diagnostics()
-            self._maybe_align()
+            return
+        what = self.domains[domain].add(data)
+        self.get_logger().info(f"{domain} batch of {data.n} traces (H={data.horizon}, iteration "
+                               f"{data.iteration}, {data.system}): {what}")
+        self._publish_diagnostics()
+        self._maybe_align()
 
-        def _maybe_align(self) -> None:
-            src, tgt = self.domains["source"], self.domains["target"]
-            if src.count < self.p["n_source"] or tgt.count < self.p["n_target"]:
-                return
-            key = (src.iteration, len(src.seen), tgt.iteration, len(tgt.seen))
-            if key == self.last_key:
-                return
-            self.last_key = key
-            try:
-                ssys = make_system(self.p["source_system"] or src.system)
-                tsys = make_system(self.p["target_system"] or tgt.system)
-                t0 = time.perf_counter()
-                mapping = learn_mapping(src.first(self.p["n_source"]), tgt.first(self.p["n_target"]), self.cfg,
-                                        ssys, tsys)  # π*_S is not known here: dynamics fits its closed loop
-                seconds = time.perf_counter() - t0
-            except ValueError as exc:
-                self.last_error = f"alignment failed: {exc}"
-                self.get_logger().error(self.last_error)
-                self._publish_diagnostics()
-                return
-            msg = mapping_to_msg(mapping, stamp=self.get_clock().now().to_msg())
-            self._pub.publish(msg)
-            self.published += 1
-            self.get_logger().info(
-                f"published chi_S #{self.published} ({tsys.state_dim}x{ssys.state_dim}, aligner "
-                f"{mapping.metadata.get('aligner')}, d={mapping.latent_dim}, "
-                f"Procrustes {mapping.metadata.get('procrustes', float('nan')):.4g}) from "
-                f"{mapping.metadata.get('n_source')} source and {mapping.metadata.get('n_target')} target points "
-                f"in {seconds:.2f} s")
+    def _maybe_align(self) -> None:
+        src, tgt = self.domains["source"], self.domains["target"]
+        if src.count < self.p["n_source"] or tgt.count < self.p["n_target"]:
+            return
+        key = (src.iteration, len(src.seen), tgt.iteration, len(tgt.seen))
+        if key == self.last_key:
+            return
+        self.last_key = key
+        try:
+            ssys = make_system(self.p["source_system"] or src.system)
+            tsys = make_system(self.p["target_system"] or tgt.system)
+            t0 = time.perf_counter()
+            mapping = learn_mapping(src.first(self.p["n_source"]), tgt.first(self.p["n_target"]), self.cfg,
+                                    ssys, tsys)  # π*_S is not known here: dynamics fits its closed loop
+            seconds = time.perf_counter() - t0
+        except ValueError as exc:
+            self.last_error = f"alignment failed: {exc}"
+            self.get_logger().error(self.last_error)
             self._publish_diagnostics()
+            return
+        msg = mapping_to_msg(mapping, stamp=self.get_clock().now().to_msg())
+        self._pub.publish(msg)
+        self.published += 1
+        self.get_logger().info(
+            f"published chi_S #{self.published} ({tsys.state_dim}x{ssys.state_dim}, aligner "
+            f"{mapping.metadata.get('aligner')}, d={mapping.latent_dim}, "
+            f"Procrustes {mapping.metadata.get('procrustes', float('nan')):.4g}) from "
+            f"{mapping.metadata.get('n_source')} source and {mapping.metadata.get('n_target')} target points "
+            f"in {seconds:.2f} s")
+        self._publish_diagnostics()
 
-        def _warn_waiting(self) -> None:
-            """A waiting node says what it waits for and what it has (WARN, at most every 10 s)."""
-            if time.monotonic() - self.started < 10.0:
-                return
-            have = []
-            for k in ("source", "target"):
-                dom, n = self.domains[k], self.p[f"n_{k}"]
-                if dom.count < n:
-                    where = self.p[f"{k}_bag"] or self.p[f"{k}_topic"]
-                    have.append(f"{dom.count}/{n} {k} traces on {where}"
-                                + (f" (iteration {dom.iteration})" if dom.iteration >= 0 else ""))
-            if have:
-                self.get_logger().warning(
-                    f"still waiting for enough traces to align: {', '.join(have)}; a learner publishes its "
-                    f"scenario's n_source/n_target traces once (quick: fewer), so n_source/n_target here must "
-                    f"not exceed them", throttle_duration_sec=10.0)
+    def _warn_waiting(self) -> None:
+        """A waiting node says what it waits for and what it has (WARN, at most every 10 s)."""
+        if time.monotonic() - self.started < 10.0:
+            return
+        have = []
+        for k in ("source", "target"):
+            dom, n = self.domains[k], self.p[f"n_{k}"]
+            if dom.count < n:
+                where = self.p[f"{k}_bag"] or self.p[f"{k}_topic"]
+                have.append(f"{dom.count}/{n} {k} traces on {where}"
+                            + (f" (iteration {dom.iteration})" if dom.iteration >= 0 else ""))
+        if have:
+            self.get_logger().warning(
+                f"still waiting for enough traces to align: {', '.join(have)}; a learner publishes its "
+                f"scenario's n_source/n_target traces once (quick: fewer), so n_source/n_target here must "
+                f"not exceed them", throttle_duration_sec=10.0)
 
-        def run(self) -> int:
-            from rclpy.executors import SingleThreadedExecutor
+    def run(self) -> int:
+        from rclpy.executors import SingleThreadedExecutor
 
-            executor = SingleThreadedExecutor(context=self.context)
-            executor.add_node(self)
-            try:
-                while self.context.ok():
-                    executor.spin_once(timeout_sec=0.5)
-                    if self.p["exit_after"] and self.published >= self.p["exit_after"]:
-                        return 0
-                    if not self.published:
-                        self._warn_waiting()
-                    if self.p["max_wait"] and not self.published and \
-                            time.monotonic() - self.started > self.p["max_wait"]:
-                        s, t = self.domains["source"].count, self.domains["target"].count
-                        raise TimeoutError(f"after {self.p['max_wait']:g} s only {s}/{self.p['n_source']} source "
-                                           f"and {t}/{self.p['n_target']} target traces arrived")
-            finally:
-                executor.remove_node(self)
-                executor.shutdown(timeout_sec=0.5)
-            return 0
-
-    return AlignmentNode
-
-
-AlignmentNode = lazy_node(_make_node_class, "Build the alignment node (the class is created on first use).")
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(self)
+        try:
+            while self.context.ok():
+                executor.spin_once(timeout_sec=0.5)
+                if self.p["exit_after"] and self.published >= self.p["exit_after"]:
+                    return 0
+                if not self.published:
+                    self._warn_waiting()
+                if self.p["max_wait"] and not self.published and \
+                        time.monotonic() - self.started > self.p["max_wait"]:
+                    s, t = self.domains["source"].count, self.domains["target"].count
+                    raise TimeoutError(f"after {self.p['max_wait']:g} s only {s}/{self.p['n_source']} source "
+                                       f"and {t}/{self.p['n_target']} target traces arrived")
+        finally:
+            executor.remove_node(self)
+            executor.shutdown(timeout_sec=0.5)
+        return 0
 
 
 def main(args=None) -> int:
-    from . import run_node
-
     return run_node(AlignmentNode, args, prog="alignment",
                     help_text=lambda: help_text("alignment", SUMMARY, PARAMETERS, __doc__.split("\n\n", 1)[1]))
 

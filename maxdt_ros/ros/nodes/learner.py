@@ -50,57 +50,23 @@ import time
 from pathlib import Path
 
 import numpy as np
+from rclpy.duration import Duration
+from rclpy.node import Node
+from std_msgs.msg import String
 
-from ..params import Param, ParameterError, declare_and_read, expand_path, help_text, nonnegative, one_of
-from . import BackgroundSpin, critical, lazy_node, signal_received
+from maxdt_interfaces.msg import LearningProgress, PolicyParameters, TrajectoryBatch
 
-NODE_NAME = "learner"
-SUMMARY = ("Run policy gradient and MAXDT-PG (Algorithm 1) over simulator nodes: role source, target or "
-           "baseline.")
+from ...core.env import SplitEnv
+from ...core.pg import PGResult, policy_gradient
+from .. import qos
+from ..convert import policy_to_msg, progress_to_msg, trajectories_to_msg
+from ..params import ParameterError, declare_and_read, expand_path, help_text
+from ..ros_env import RosEnv
+from ..waitset import Waiter
+from . import BackgroundSpin, critical, run_node, signal_received
+from .learner_params import DEFAULT_SIMULATOR, NODE_NAME, PARAMETERS, SUMMARY
+from .learner_roles import ROLES
 
-_DEFAULT_SIM = {"source": "/source_sim", "target": "/target_sim", "baseline": "/baseline_sim"}
-
-PARAMETERS = [
-    Param("role", "target", "str", "source | target | baseline", one_of("source", "target", "baseline")),
-    Param("scenario", "", "str", "scenario name (config/experiments/<name>.yaml) or path to a scenario YAML",
-          lambda v: None if v else "must name a scenario (e.g. sm_to_sm) or a YAML file"),
-    Param("quick", False, "bool", "apply the scenario's quick: overrides"),
-    Param("overrides", "", "str", "YAML mapping deep-merged into the scenario (e.g. '{transfer: {m: 5}}')"),
-    Param("seed", 0, "int", "the run's seed (rng_streams(seed))", lambda v: None if v >= 0 else "must be >= 0"),
-    Param("simulator", "", "str", "namespace of the simulator this learner drives; empty: /source_sim, "
-          "/target_sim or /baseline_sim by role"),
-    Param("source_simulator", "/source_sim", "str", "target role: namespace of the source simulator (lines 4-6)"),
-    Param("mapping_topic", "/alignment/chi_s", "str", "target role: InterStateMapping topic (latched)"),
-    Param("source_policy_topic", "/source/policy", "str", "target role: PolicyParameters topic of pi*_S"),
-    Param("baseline_init", "random", "str", "baseline role: initial policy", one_of("random", "zero")),
-    Param("evaluate", True, "bool", "evaluate the deterministic policy on the scenario's evaluation starts "
-          "before every update and after the last (the learning curve)"),
-    Param("results_file", "", "str", "write the history as JSON here at the end (empty: do not); {role}, "
-          "{time}, {pid} and {node} are replaced, so one params file gives each run its own file"),
-    Param("step_timeout", 10.0, "float", "seconds to wait for a simulator's answer",
-          lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
-    Param("connect_timeout", 60.0, "float", "seconds to wait for a simulator to appear in the graph",
-          lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
-    Param("mapping_timeout", 0.0, "float", "target role: seconds to wait for chi_S and pi*_S; 0 = forever",
-          nonnegative),
-    Param("progress_subscribers", 0, "int", "before starting, wait (up to connect_timeout) until this many "
-          "subscribers follow `progress` (the orchestrator sets 1, so it sees every iteration)",
-          lambda v: None if v >= 0 else "must be >= 0"),
-    Param("linger", False, "bool", "keep running after the work is done (latched topics stay available) until "
-          "interrupted"),
-    Param("simulators", None, "str_list", "K simulator namespaces (parallel workers) this learner drives; "
-          "unset or empty: just `simulator`"),
-    Param("source_simulators", None, "str_list", "target role: K source simulator namespaces; unset or empty: "
-          "just `source_simulator`"),
-    Param("max_retries", 3, "int", "rollouts in a row a lost simulator may cost before the learner fails",
-          lambda v: None if v >= 0 else "must be >= 0"),
-    Param("checkpoint_file", "", "str", "write a checkpoint here after every iteration (empty: do not)"),
-    Param("resume", False, "bool", "continue from checkpoint_file (if it exists)"),
-    Param("publish_rollouts", True, "bool", "publish every iteration's rollouts on `rollouts`"),
-    Param("rollouts_subscribers", 0, "int", "before starting, wait (up to connect_timeout) until this many "
-          "subscribers follow `rollouts` (the orchestrator sets 1 when it records, for the recorder)",
-          lambda v: None if v >= 0 else "must be >= 0"),
-]
 
 CHECKPOINT_VERSION = 1
 
@@ -125,17 +91,6 @@ def load_scenario_from_params(p: dict):
         raise ParameterError(f"parameter 'scenario' = {p['scenario']!r}: {exc}") from None
 
 
-def _pg_dict(res) -> dict:
-    return {
-        "thetas": [np.asarray(t).tolist() for t in res.thetas],
-        "mean_returns": list(res.mean_returns),
-        "std_returns": list(res.std_returns),
-        "eval_returns": list(res.eval_returns),
-        "wall_time": res.wall_time,
-        "theta": res.policy.theta.tolist(),
-    }
-
-
 def _write_json(path: str, data: dict) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -144,651 +99,423 @@ def _write_json(path: str, data: dict) -> None:
     os.replace(tmp, p)
 
 
-def _make_node_class():
-    from rclpy.node import Node
-    from std_msgs.msg import String
+class LearnerNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        p = declare_and_read(self, PARAMETERS)
+        # {role}, {time}, {pid}, {node}: one params file, a results file per run and user
+        p["results_file"] = expand_path(p["results_file"], node=self.get_fully_qualified_name(), role=p["role"])
+        self.p = p
+        self.role = p["role"]
+        self.sc = load_scenario_from_params(p)
+        self.cfg = self.sc.transfer
+        self.sim_ns = p["simulator"] or DEFAULT_SIMULATOR[self.role]
+        self.t0 = time.monotonic()
+        self.phase = "starting"
+        self.envs: list = []
+        self.results: dict = {"role": self.role, "seed": p["seed"], "scenario": self.sc.name,
+                              "quick": p["quick"], "node": self.get_fully_qualified_name(), "status": "running"}
+        self._traj_pub = self.create_publisher(TrajectoryBatch, "trajectories", qos.TRAJECTORIES)
+        self._rollouts_pub = self.create_publisher(TrajectoryBatch, "rollouts", qos.ROLLOUTS)
+        self.sim_namespaces = [n for n in (p["simulators"] or []) if n.strip()] or [self.sim_ns]
+        self.source_namespaces = [n for n in (p["source_simulators"] or []) if n.strip()] or \
+            [p["source_simulator"]]
+        self.checkpoint = self._load_checkpoint() if p["resume"] else None
+        self._ck: dict = {"version": CHECKPOINT_VERSION, "role": self.role, "seed": p["seed"],
+                          "scenario": self.sc.name, "scenario_digest": self._scenario_digest(),
+                          "completed": {}, "current": None}
+        if self.checkpoint is not None:
+            self._ck["completed"] = dict(self.checkpoint.get("completed", {}))
+            self._ck["current"] = self.checkpoint.get("current")
+            self.results["resumed_from"] = {"phase": (self.checkpoint.get("current") or {}).get("phase"),
+                                            "completed": sorted(self._ck["completed"]),
+                                            "iterations": self._checkpoint_iterations()}
+        self._policy_pub = self.create_publisher(PolicyParameters, "policy", qos.LATCHED)
+        self._progress_pub = self.create_publisher(LearningProgress, "progress", qos.PROGRESS)
+        self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
+        self.task = ROLES[self.role](self)  # what this role does (learner_roles); the target role subscribes here
+        self._spin = None  # the executor thread of run()
+        self._held = None  # an open critical section (publish, then checkpoint) of the tracking phase
+        self._publish_diagnostics()
+        self.get_logger().info(f"role {self.role}, scenario {self.sc.name}{' (quick)' if p['quick'] else ''}, "
+                               f"seed {p['seed']}, simulator{'s' if len(self.sim_namespaces) > 1 else ''} "
+                               f"{', '.join(self.sim_namespaces)}"
+                               + (f"; results to {p['results_file']}" if p["results_file"] else "")
+                               + (f"; resuming from {p['checkpoint_file']} ({self.results['resumed_from']})"
+                                  if self.checkpoint is not None else ""))
 
-    from maxdt_interfaces.msg import (InterStateMapping as MappingMsg, LearningProgress, PolicyParameters,
-                                      TrajectoryBatch)
+    # ------------------------------------------------------------- checkpoints
 
-    from ...core.env import SplitEnv
-    from ...core.pg import PGResult, evaluate, policy_gradient
-    from ...core.policy import LinearGaussianPolicy
-    from ...core.transfer import initial_policy, initialise_target, rng_streams, sample_traces
-    from ...core.source_policy import train_source_policy
-    from .. import qos
-    from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg, progress_to_msg, trajectories_to_msg
-    from ..ros_env import RosEnv
-    from ..waitset import ManualCallbackGroup, Waiter
+    def _scenario_digest(self) -> str:
+        import hashlib
+        from dataclasses import asdict
 
-    class LearnerNode(Node):
-        def __init__(self, **kwargs) -> None:
-            super().__init__(NODE_NAME, **kwargs)
-            p = declare_and_read(self, PARAMETERS)
-            # {role}, {time}, {pid}, {node}: one params file, a results file per run and user
-            p["results_file"] = expand_path(p["results_file"], node=self.get_fully_qualified_name(), role=p["role"])
-            self.p = p
-            self.role = p["role"]
-            self.sc = load_scenario_from_params(p)
-            self.cfg = self.sc.transfer
-            self.sim_ns = p["simulator"] or _DEFAULT_SIM[self.role]
-            self.t0 = time.monotonic()
-            self.phase = "starting"
-            self.envs: list = []
-            self.results: dict = {"role": self.role, "seed": p["seed"], "scenario": self.sc.name,
-                                  "quick": p["quick"], "node": self.get_fully_qualified_name(), "status": "running"}
-            self._traj_pub = self.create_publisher(TrajectoryBatch, "trajectories", qos.TRAJECTORIES)
-            self._rollouts_pub = self.create_publisher(TrajectoryBatch, "rollouts", qos.ROLLOUTS)
-            self.sim_namespaces = [n for n in (p["simulators"] or []) if n.strip()] or [self.sim_ns]
-            self.source_namespaces = [n for n in (p["source_simulators"] or []) if n.strip()] or \
-                [p["source_simulator"]]
-            self.checkpoint = self._load_checkpoint() if p["resume"] else None
-            self._ck: dict = {"version": CHECKPOINT_VERSION, "role": self.role, "seed": p["seed"],
-                              "scenario": self.sc.name, "scenario_digest": self._scenario_digest(),
-                              "completed": {}, "current": None}
-            if self.checkpoint is not None:
-                self._ck["completed"] = dict(self.checkpoint.get("completed", {}))
-                self._ck["current"] = self.checkpoint.get("current")
-                self.results["resumed_from"] = {"phase": (self.checkpoint.get("current") or {}).get("phase"),
-                                                "completed": sorted(self._ck["completed"]),
-                                                "iterations": self._checkpoint_iterations()}
-            self._policy_pub = self.create_publisher(PolicyParameters, "policy", qos.LATCHED)
-            self._progress_pub = self.create_publisher(LearningProgress, "progress", qos.PROGRESS)
-            self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
-            manual = ManualCallbackGroup()
-            self._mapping_sub = self._policy_sub = None
-            if self.role == "target":
-                self._mapping_sub = self.create_subscription(MappingMsg, p["mapping_topic"], _noop, qos.LATCHED,
-                                                             callback_group=manual)
-                self._policy_sub = self.create_subscription(PolicyParameters, p["source_policy_topic"], _noop,
-                                                            qos.LATCHED, callback_group=manual)
-            self._spin = None  # the executor thread of run()
-            self._held = None  # an open critical section (publish, then checkpoint) of the tracking phase
-            self._publish_diagnostics()
-            self.get_logger().info(f"role {self.role}, scenario {self.sc.name}{' (quick)' if p['quick'] else ''}, "
-                                   f"seed {p['seed']}, simulator{'s' if len(self.sim_namespaces) > 1 else ''} "
-                                   f"{', '.join(self.sim_namespaces)}"
-                                   + (f"; results to {p['results_file']}" if p["results_file"] else "")
-                                   + (f"; resuming from {p['checkpoint_file']} ({self.results['resumed_from']})"
-                                      if self.checkpoint is not None else ""))
+        return hashlib.sha256(json.dumps(asdict(self.sc), sort_keys=True, default=str).encode()).hexdigest()[:16]
 
-        # ------------------------------------------------------------- checkpoints
+    def _load_checkpoint(self) -> dict | None:
+        path = self.p["checkpoint_file"]
+        if not path:
+            raise ParameterError("parameter 'resume' = True needs 'checkpoint_file'")
+        if not os.path.exists(path):
+            self.get_logger().info(f"resume: no checkpoint {path} yet: starting from the beginning")
+            return None
+        try:
+            ck = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as exc:
+            raise ParameterError(f"parameter 'checkpoint_file' = {path!r}: unreadable checkpoint: {exc}") from None
+        want = {"version": CHECKPOINT_VERSION, "role": self.role, "seed": self.p["seed"],
+                "scenario_digest": self._scenario_digest()}
+        for key, value in want.items():
+            if ck.get(key) != value:
+                raise ParameterError(f"parameter 'checkpoint_file' = {path!r}: the checkpoint has {key} = "
+                                     f"{ck.get(key)!r}, this learner {value!r} (another run's checkpoint?)")
+        return ck
 
-        def _scenario_digest(self) -> str:
-            import hashlib
-            from dataclasses import asdict
+    def _checkpoint_iterations(self) -> int:
+        cur = (self.checkpoint or {}).get("current") or {}
+        st = cur.get("state") or {}
+        if "stage" in st:
+            return sum(len(d["mean_returns"]) for d in st["done"]) + len(st["current"]["mean_returns"])
+        return len(st.get("mean_returns", []))
 
-            return hashlib.sha256(json.dumps(asdict(self.sc), sort_keys=True, default=str).encode()).hexdigest()[:16]
+    def _resume_state(self, phase: str):
+        """The checkpointed state of ``phase`` if the learner resumes inside it, else None."""
+        cur = (self.checkpoint or {}).get("current") or {}
+        return cur if cur.get("phase") == phase else None
 
-        def _load_checkpoint(self) -> dict | None:
-            path = self.p["checkpoint_file"]
-            if not path:
-                raise ParameterError("parameter 'resume' = True needs 'checkpoint_file'")
-            if not os.path.exists(path):
-                self.get_logger().info(f"resume: no checkpoint {path} yet: starting from the beginning")
-                return None
-            try:
-                ck = json.loads(Path(path).read_text())
-            except (OSError, ValueError) as exc:
-                raise ParameterError(f"parameter 'checkpoint_file' = {path!r}: unreadable checkpoint: {exc}") from None
-            want = {"version": CHECKPOINT_VERSION, "role": self.role, "seed": self.p["seed"],
-                    "scenario_digest": self._scenario_digest()}
-            for key, value in want.items():
-                if ck.get(key) != value:
-                    raise ParameterError(f"parameter 'checkpoint_file' = {path!r}: the checkpoint has {key} = "
-                                         f"{ck.get(key)!r}, this learner {value!r} (another run's checkpoint?)")
-            return ck
+    def _save_checkpoint(self, phase: str | None = None, state=None, rng=None) -> None:
+        if not self.p["checkpoint_file"]:
+            return
+        self._ck["current"] = None if phase is None else {
+            "phase": phase, "state": state, "rng": None if rng is None else rng.bit_generator.state}
+        self._ck["wall"] = time.time()
+        self._ck["recoveries"] = self._recoveries()
+        _write_json(self.p["checkpoint_file"], self._ck)
 
-        def _checkpoint_iterations(self) -> int:
-            cur = (self.checkpoint or {}).get("current") or {}
-            st = cur.get("state") or {}
-            if "stage" in st:
-                return sum(len(d["mean_returns"]) for d in st["done"]) + len(st["current"]["mean_returns"])
-            return len(st.get("mean_returns", []))
+    def _init_checkpoint(self, state: dict, rng) -> None:
+        # called right after the iteration's callback published it, inside its critical section
+        section, self._held = self._held, None
+        try:
+            self._save_checkpoint("transfer_init", state, rng)
+        finally:
+            if section is not None:
+                section.__exit__(None, None, None)
 
-        def _resume_state(self, phase: str):
-            """The checkpointed state of ``phase`` if the learner resumes inside it, else None."""
-            cur = (self.checkpoint or {}).get("current") or {}
-            return cur if cur.get("phase") == phase else None
+    def _complete(self, key: str, value) -> None:
+        """A phase's result is final: in the checkpoint from now on."""
+        self._ck["completed"][key] = value
+        self._save_checkpoint()
 
-        def _save_checkpoint(self, phase: str | None = None, state=None, rng=None) -> None:
-            if not self.p["checkpoint_file"]:
-                return
-            self._ck["current"] = None if phase is None else {
-                "phase": phase, "state": state, "rng": None if rng is None else rng.bit_generator.state}
-            self._ck["wall"] = time.time()
-            self._ck["recoveries"] = self._recoveries()
-            _write_json(self.p["checkpoint_file"], self._ck)
+    def _restore_rng(self, rng, state: dict | None) -> None:
+        if state is not None and state.get("rng") is not None:
+            rng.bit_generator.state = state["rng"]
 
-        def _init_checkpoint(self, state: dict, rng) -> None:
-            # called right after the iteration's callback published it, inside its critical section
-            section, self._held = self._held, None
-            try:
-                self._save_checkpoint("transfer_init", state, rng)
-            finally:
-                if section is not None:
-                    section.__exit__(None, None, None)
+    # ------------------------------------------------------------- outputs
 
-        def _complete(self, key: str, value) -> None:
-            """A phase's result is final: in the checkpoint from now on."""
-            self._ck["completed"][key] = value
-            self._save_checkpoint()
+    def _publish_diagnostics(self, **extra) -> None:
+        d = {"node": self.get_fully_qualified_name(), "role": self.role, "phase": self.phase,
+             "wall_time": time.monotonic() - self.t0,
+             "envs": {e.simulator: dict(e.stats) for e in self.envs}, "recoveries": self._recoveries(), **extra}
+        self._diag_pub.publish(String(data=json.dumps(d)))
 
-        def _restore_rng(self, rng, state: dict | None) -> None:
-            if state is not None and state.get("rng") is not None:
-                rng.bit_generator.state = state["rng"]
+    def _set_phase(self, phase: str) -> None:
+        self.phase = phase
+        self.get_logger().info(f"phase: {phase}")
+        self._publish_diagnostics()
 
-        # ------------------------------------------------------------- outputs
+    def _progress(self, phase: str, iteration: int, total: int, mean: float, std: float, ev: float) -> None:
+        msg = progress_to_msg(role=self.role, phase=phase, iteration=iteration, total_iterations=total,
+                              mean_return=mean, std_return=std, eval_return=ev,
+                              wall_time=time.monotonic() - self.t0, stamp=self.get_clock().now().to_msg())
+        self._progress_pub.publish(msg)
 
-        def _publish_diagnostics(self, **extra) -> None:
-            d = {"node": self.get_fully_qualified_name(), "role": self.role, "phase": self.phase,
-                 "wall_time": time.monotonic() - self.t0,
-                 "envs": {e.simulator: dict(e.stats) for e in self.envs}, "recoveries": self._recoveries(), **extra}
-            self._diag_pub.publish(String(data=json.dumps(d)))
+    def _recoveries(self) -> list:
+        """Every lost rollout of this run, those before a resume included (from the checkpoint)."""
+        before = list((self.checkpoint or {}).get("recoveries", []))
+        return before + [dict(r, simulator=e.simulator) for e in self.envs for r in getattr(e, "recoveries", [])]
 
-        def _set_phase(self, phase: str) -> None:
-            self.phase = phase
-            self.get_logger().info(f"phase: {phase}")
-            self._publish_diagnostics()
+    def _pg_callback(self, phase: str, total: int, offset: int = 0, rng=None, checkpoint: bool = True,
+                     hold: bool = False):
+        """Per iteration: publish progress, policy and rollouts, then (``checkpoint``) save the
+        PG state with ``rng``'s state. Iterations are numbered from 1 across a phase's stages.
+        ``hold``: leave the critical section open for the checkpoint hook that follows
+        (:meth:`_init_checkpoint`)."""
+        system = self.sc.source.system if self.role == "source" else self.sc.target.system
+        domain = "source" if self.role == "source" else "target"
+        counter = {"n": offset}
 
-        def _progress(self, phase: str, iteration: int, total: int, mean: float, std: float, ev: float) -> None:
-            msg = progress_to_msg(role=self.role, phase=phase, iteration=iteration, total_iterations=total,
-                                  mean_return=mean, std_return=std, eval_return=ev,
-                                  wall_time=time.monotonic() - self.t0, stamp=self.get_clock().now().to_msg())
-            self._progress_pub.publish(msg)
-
-        def _recoveries(self) -> list:
-            """Every lost rollout of this run, those before a resume included (from the checkpoint)."""
-            before = list((self.checkpoint or {}).get("recoveries", []))
-            return before + [dict(r, simulator=e.simulator) for e in self.envs for r in getattr(e, "recoveries", [])]
-
-        def _pg_callback(self, phase: str, total: int, offset: int = 0, rng=None, checkpoint: bool = True,
-                         hold: bool = False):
-            """Per iteration: publish progress, policy and rollouts, then (``checkpoint``) save the
-            PG state with ``rng``'s state. Iterations are numbered from 1 across a phase's stages.
-            ``hold``: leave the critical section open for the checkpoint hook that follows
-            (:meth:`_init_checkpoint`)."""
-            system = self.sc.source.system if self.role == "source" else self.sc.target.system
-            domain = "source" if self.role == "source" else "target"
-            counter = {"n": offset}
-
-            def cb(it, res) -> None:
-                counter["n"] += 1
-                i = counter["n"]
-                ev = res.eval_returns[-1] if res.eval_returns else float("nan")
-                # publish the finished iteration, then checkpoint it, with SIGINT/SIGTERM held back in
-                # between: an interrupted learner has published exactly the iterations it checkpointed
-                section = critical()
-                section.__enter__()
-                try:
-                    if self.p["publish_rollouts"] and res.rollouts is not None:
-                        key = {"domain": domain, "system": system, "role": f"{self.role}/{phase}", "iteration": i}
-                        self._rollouts_pub.publish(trajectories_to_msg(res.rollouts, **key,
-                                                                       stamp=self.get_clock().now().to_msg()))
-                        self._keep_last_rollouts(res.rollouts, key)
-                    self._progress(phase, i, total, res.mean_returns[-1], res.std_returns[-1], ev)
-                    self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=i))
-                    if checkpoint:
-                        self._save_checkpoint(phase, res.checkpoint(), rng)
-                except BaseException:
-                    section.__exit__(None, None, None)
-                    raise
-                if hold:
-                    self._held = section
-                else:
-                    section.__exit__(None, None, None)
-                self.get_logger().info(f"{phase} iteration {i}/{total}: mean return "
-                                       f"{res.mean_returns[-1]:.5g}" + (f", eval {ev:.5g}" if res.eval_returns else ""))
-            return cb
-
-        def _publish_traces(self, ro, system, domain: str, role: str) -> None:
-            msg = trajectories_to_msg(ro, domain=domain, system=system.name, role=role,
-                                      state_names=list(system.state_names), iteration=0,
-                                      stamp=self.get_clock().now().to_msg())
-            self._traj_pub.publish(msg)
-            self.get_logger().info(f"published {ro.n} {role} traces (H={ro.horizon}) on {self._traj_pub.topic_name}")
-
-        def _env(self, namespaces, system):
-            """One RosEnv per simulator namespace (ready); with several, a SplitEnv over them."""
-            envs = []
-            for ns in ([namespaces] if isinstance(namespaces, str) else namespaces):
-                env = RosEnv(self, ns, system, timeout=self.p["step_timeout"],
-                             connect_timeout=self.p["connect_timeout"], max_retries=self.p["max_retries"])
-                self.envs.append(env)
-                envs.append(env)
-            for env in envs:
-                env.wait_ready()
-            return envs[0] if len(envs) == 1 else SplitEnv(envs)
-
-        def _eval_starts(self, system) -> np.ndarray | None:
-            if not self.p["evaluate"]:
-                return None
-            ev = self.sc.evaluation
-            return system.sample_start(np.random.default_rng(ev.seed), ev.starts)
-
-        def _wait_latched(self, sub, msg_type, what: str, accept=None):
-            waiter = Waiter(self.context, subscriptions=[sub])
-            timeout = self.p["mapping_timeout"] or math.inf
-            deadline = time.monotonic() + timeout
-            try:
-                while True:
-                    taken = sub.handle.take_message(msg_type, False)
-                    if taken is not None:
-                        if accept is None or accept(taken[0]):
-                            return taken[0]
-                        continue
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        raise TimeoutError(f"no {what} on {sub.topic_name} within {timeout:g} s")
-                    # a waiting node says what it waits for (WARN, throttled)
-                    self.get_logger().warning(
-                        f"waiting for {what} on {sub.topic_name} ({sub.get_publisher_count()} publisher(s) so far)",
-                        throttle_duration_sec=10.0, skip_first=True)
-                    waiter.wait(min(left, 5.0))
-            finally:
-                waiter.destroy()
-
-        # ------------------------------------------------------------- roles
-
-        def _run_source(self) -> None:
-            sc, cfg = self.sc, self.cfg
-            system = sc.source.build()
-            env = self._env(self.sim_namespaces, system)
-            sp = sc.source_policy
-            done = self._ck["completed"].get("source_policy")
-            if done is not None:  # resumed: π*_S is known
-                pol = LinearGaussianPolicy(np.asarray(done["theta"]), np.asarray(done["sigma"]),
-                                           done.get("features", "state_bias"))
-                self.results["source_policy"] = done
-                self.get_logger().info("resume: pi*_S from the checkpoint")
-            else:
-                self._set_phase("source")
-                stages = max(len(sp.horizons), 1)
-                total = sp.pg.iterations * stages
-                # checkpointed every iteration: every stage's PG state so far and the generator
-                rng = np.random.default_rng(sp.seed)
-                resume, done_stages = [], {}
-                state = self._resume_state("source") if sp.method != "lqr" else None
-                if state is not None:
-                    self._restore_rng(rng, state)
-                    resume = [PGResult.from_checkpoint(d) for d in state["state"]["stages"]]
-                    done_stages = {i: d for i, d in enumerate(state["state"]["stages"])}
-                    self.get_logger().info(f"resume: pi*_S training from stage {len(resume)}/{stages}, iteration "
-                                           f"{resume[-1].iterations_done}/{sp.pg.iterations}")
-                pg_cb = {i: self._pg_callback("source", total, i * sp.pg.iterations +
-                                              (resume[i].iterations_done if i < len(resume) else 0), checkpoint=False,
-                                              hold=True)
-                         for i in range(stages)}
-
-                def on_iteration(stage, it, res):
-                    pg_cb[stage](it, res)  # publishes; leaves the critical section open for the checkpoint
-                    done_stages[stage] = res.checkpoint()
-                    section, self._held = self._held, None
-                    try:
-                        self._save_checkpoint("source", {"stages": [done_stages[i] for i in range(stage + 1)]}, rng)
-                    finally:
-                        if section is not None:
-                            section.__exit__(None, None, None)
-
-                pol, results = train_source_policy(env, sp, callback=on_iteration, rng=rng, resume=resume)
-                history = [_pg_dict(r) for r in results]
-                self.results["source_policy"] = {"method": sp.method, "theta": pol.theta.tolist(),
-                                                 "sigma": pol.sigma.tolist(), "features": pol.features,
-                                                 "stages": history}
-                if self.p["evaluate"]:  # as the suite reports it: on the evaluation seed + 1
-                    self.results["source_policy"]["return"] = evaluate(env, pol, system.sample_start(
-                        np.random.default_rng(sc.evaluation.seed + 1), sc.evaluation.starts))
-                self._complete("source_policy", self.results["source_policy"])
-            # role "source_optimal" marks the final π*_S (the per-iteration ones have role "source")
-            iterations = len(self.results["source_policy"].get("stages", [])) * sp.pg.iterations
-            self._policy_pub.publish(policy_to_msg(pol, system=system.name, role="source_optimal",
-                                                   iteration=iterations))
-            self._set_phase("traces")
-            rngs = rng_streams(self.p["seed"])
-            src = sample_traces(env, pol, cfg.n_source, rngs["source_traces"], cfg.source_trace_horizon)
-            self._publish_traces(src, system, "source", "source_optimal")
-            self.results["traces"] = {"n": src.n, "horizon": src.horizon, "states_sum": float(src.states.sum())}
-            self._complete("traces", self.results["traces"])
-
-        def _run_target(self) -> None:
-            sc, cfg = self.sc, self.cfg
-            tsys, ssys = sc.target.build(), sc.source.build()
-            tenv = self._env(self.sim_namespaces, tsys)
-            rngs = rng_streams(self.p["seed"])
-            random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma,
-                                                        rngs["random_init"], cfg.random_scale)
-            completed = self._ck["completed"]
-            # the alignment traces: drawn again on resume (their own stream), so the alignment node
-            # and a recorder of the resumed run get them too
-            self._set_phase("traces")
-            tgt = sample_traces(tenv, random_policy, cfg.n_target, rngs["target_traces"], cfg.target_trace_horizon)
-            self._publish_traces(tgt, tsys, "target", "target_random")
-            self.results["traces"] = {"n": tgt.n, "horizon": tgt.horizon, "states_sum": float(tgt.states.sum())}
-            if "mapping" in completed:
-                from ...core.mapping import InterStateMapping
-
-                mapping = InterStateMapping.from_dict(completed["mapping"])
-                pi_s = LinearGaussianPolicy(np.asarray(completed["source_policy"]["theta"]),
-                                            np.asarray(completed["source_policy"]["sigma"]),
-                                            completed["source_policy"].get("features", "state_bias"))
-                self.get_logger().info("resume: chi_S and pi*_S from the checkpoint")
-            else:
-                self._set_phase("waiting_mapping")
-                mapping = msg_to_mapping(self._wait_latched(
-                    self._mapping_sub, MappingMsg, "inter-state mapping",
-                    accept=lambda m: self._mapping_fits(m, ssys, tsys)))
-                pi_s = msg_to_policy(self._wait_latched(self._policy_sub, PolicyParameters, "source policy",
-                                                        accept=lambda m: self._policy_fits(m, ssys)))
-                self.get_logger().info(f"got chi_S ({mapping.target_dim}x{mapping.source_dim}, Procrustes "
-                                       f"{mapping.metadata.get('procrustes', float('nan')):.4g}) and pi*_S")
-                completed["source_policy"] = {"theta": pi_s.theta.tolist(), "sigma": pi_s.sigma.tolist(),
-                                              "features": pi_s.features}
-                self._complete("mapping", mapping.to_dict())
-            self.results["mapping"] = mapping.to_dict()
-            self.results["source_policy"] = completed["source_policy"]
-            senv = self._env(self.source_namespaces, ssys)
-            starts = tsys.sample_start(rngs["start_states"], cfg.m)
-            self.results["start_states"] = starts.tolist()
-            eval_starts = self._eval_starts(tsys)
-            stages = len(cfg.init_horizons or (tsys.horizon,))
-            with np.errstate(over="ignore", invalid="ignore"):
-                if "init" in completed:
-                    init = completed["init"]
-                    self.results.update({k: init[k] for k in ("init", "reflected_sum") if k in init})
-                    failure = init["failure"]
-                    theta0 = LinearGaussianPolicy(np.asarray(init["theta0"]), random_policy.sigma,
-                                                  random_policy.features)
-                else:
-                    self._set_phase("transfer_init")
-                    failure = None
-                    state = self._resume_state("transfer_init")
-                    self._restore_rng(rngs["init"], state)
-                    resume = state["state"] if state else None
-                    offset = self._checkpoint_iterations() if state else 0
-                    try:
-                        theta0, init_hist, reflected = initialise_target(
-                            tenv, senv, pi_s, mapping, initial_policy(cfg, tsys, random_policy), cfg, rngs["init"], starts,
-                            self._pg_callback("transfer_init", cfg.init.iterations * stages, offset,
-                                              checkpoint=False, hold=True),
-                            resume=resume,
-                            checkpoint=lambda st: self._init_checkpoint(st, rngs["init"]))
-                        self.results["init"] = _pg_dict(init_hist)
-                        self.results["reflected_sum"] = float(np.sum(reflected))
-                    except ValueError as exc:
-                        # as the suite: a transfer that cannot produce θ_T⁽⁰⁾ learns from the random policy
-                        failure = str(exc)
-                        self.get_logger().error(f"transfer initialisation failed: {exc}; learning from the random "
-                                                "initial policy")
-                        theta0 = random_policy
-                    self._complete("init", {"init": self.results.get("init"), "reflected_sum":
-                                            self.results.get("reflected_sum"), "failure": failure,
-                                            "theta0": theta0.theta.tolist()})
-                    if self._ck["completed"]["init"]["init"] is None:
-                        del self._ck["completed"]["init"]["init"]
-                self.results["failure"] = failure
-                self.results["theta0"] = theta0.theta.tolist()
-                self._set_phase("target")
-                improved = self._policy_gradient("target", tenv, theta0, cfg.improve, rngs["improve"], eval_starts)
-            self.results["improve"] = _pg_dict(improved)
-            self._final(improved, "target", cfg.improve.iterations, tsys.name)
-
-        def _policy_gradient(self, phase: str, env, policy, pg_cfg, rng, eval_starts):
-            """policy_gradient with a checkpoint after every iteration, resumed from one if there is."""
-            state = self._resume_state(phase)
-            resume = None
-            if state is not None:
-                self._restore_rng(rng, state)
-                resume = PGResult.from_checkpoint(state["state"])
-                self.get_logger().info(f"resume: {phase} from iteration {resume.iterations_done}")
-            return policy_gradient(env, policy, pg_cfg, rng, eval_starts=eval_starts, resume=resume,
-                                   callback=self._pg_callback(phase, pg_cfg.iterations,
-                                                              resume.iterations_done if resume else 0, rng=rng))
-
-        def _mapping_fits(self, msg, ssys, tsys) -> bool:
-            """A χ_S for other dimensions than the two tasks' is refused (logged); the learner waits on."""
-            try:
-                mapping = msg_to_mapping(msg)
-            except Exception as exc:  # noqa: BLE001 - a malformed message must not stop the learner
-                problem = f"unreadable: {exc}"
-            else:
-                if (mapping.target_dim, mapping.source_dim) == (tsys.state_dim, ssys.state_dim):
-                    return True
-                problem = (f"chi_S is {mapping.target_dim}x{mapping.source_dim} (target x source dims), expected "
-                           f"{tsys.state_dim}x{ssys.state_dim} for {tsys.name} <- {ssys.name}")
-            self.get_logger().error(f"ignored a mapping on {self._mapping_sub.topic_name}: {problem}; waiting for "
-                                    f"another")
-            self._publish_diagnostics(last_error=f"mapping rejected: {problem}")
-            return False
-
-        def _policy_fits(self, msg, ssys) -> bool:
-            if msg.role != "source_optimal":
-                return False
-            try:
-                pol = msg_to_policy(msg)
-                if pol.action_dim == ssys.action_dim and pol.state_dim_ok(ssys.state_dim):
-                    return True
-                problem = f"theta {pol.theta.shape} does not fit {ssys.name}"
-            except Exception as exc:  # noqa: BLE001
-                problem = f"unreadable: {exc}"
-            self.get_logger().error(f"ignored a source policy on {self._policy_sub.topic_name}: {problem}")
-            self._publish_diagnostics(last_error=f"source policy rejected: {problem}")
-            return False
-
-        def _run_baseline(self) -> None:
-            sc, cfg = self.sc, self.cfg
-            tsys = sc.target.build()
-            env = self._env(self.sim_namespaces, tsys)
-            rngs = rng_streams(self.p["seed"])
-            if self.p["baseline_init"] == "random":
-                pol = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma, rngs["random_init"],
-                                                  cfg.random_scale)
-            else:
-                pol = LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma)
-            self._set_phase("baseline")
-            with np.errstate(over="ignore", invalid="ignore"):
-                res = self._policy_gradient("baseline", env, pol, cfg.improve, rngs["baseline"],
-                                            self._eval_starts(tsys))
-            self.results["baseline_init"] = self.p["baseline_init"]
-            self.results["improve"] = _pg_dict(res)
-            self._final(res, "baseline", cfg.improve.iterations, tsys.name)
-
-        def _final(self, res, phase: str, total: int, system: str) -> None:
-            self._ck["completed"]["final"] = {"result": res.checkpoint(), "phase": phase, "total": total,
-                                              "system": system}
+        def cb(it, res) -> None:
+            counter["n"] += 1
+            i = counter["n"]
             ev = res.eval_returns[-1] if res.eval_returns else float("nan")
-            self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=total))
-            self._progress("done", total, total, res.mean_returns[-1] if res.mean_returns else float("nan"),
-                           res.std_returns[-1] if res.std_returns else float("nan"), ev)
-
-        def _keep_last_rollouts(self, ro, key: dict) -> None:
-            """The last published rollouts beside the checkpoint: a resumed learner publishes them
-            again, in case they were in flight when it stopped (receivers de-duplicate on the key)."""
-            if not self.p["checkpoint_file"]:
-                return
-            path = self.p["checkpoint_file"] + ".rollouts.npz"
-            tmp = path + ".tmp"
-            with open(tmp, "wb") as f:
-                np.savez(f, states=ro.states, actions=ro.actions, rewards=ro.rewards)
-            os.replace(tmp, path)
-            self._ck["last_rollouts"] = dict(key, file=path)
-
-        def _republish_last_rollouts(self) -> None:
-            last = (self.checkpoint or {}).get("last_rollouts")
-            if not last or not self.p["publish_rollouts"]:
-                return
+            # publish the finished iteration, then checkpoint it, with SIGINT/SIGTERM held back in
+            # between: an interrupted learner has published exactly the iterations it checkpointed
+            section = critical()
+            section.__enter__()
             try:
-                with np.load(last["file"]) as z:
-                    from ...core.pg import Rollouts
-
-                    ro = Rollouts(z["states"], z["actions"], z["rewards"])
-            except (OSError, KeyError, ValueError) as exc:
-                self.get_logger().warning(f"resume: could not read the last rollouts {last['file']}: {exc}")
-                return
-            key = {k: last[k] for k in ("domain", "system", "role", "iteration")}
-            self._rollouts_pub.publish(trajectories_to_msg(ro, **key, stamp=self.get_clock().now().to_msg()))
-            self._ck["last_rollouts"] = last
-            self.get_logger().info(f"resume: published the last checkpointed rollouts again ({key['role']}, iteration "
-                                   f"{key['iteration']})")
-
-        def _flush_publishers(self, seconds: float) -> None:
-            """Wait (bounded) until every reliable reader acknowledged what was published: what this
-            learner published before it stops reaches the orchestrator and a recorder."""
-            deadline = time.monotonic() + seconds
-            for pub in (self._rollouts_pub, self._progress_pub, self._policy_pub, self._traj_pub):
-                try:
-                    pub.wait_for_all_acked(_duration(max(0.0, deadline - time.monotonic())))
-                except Exception:  # noqa: BLE001 - the context may be gone
-                    return
-
-        @staticmethod
-        def _iterations_in(cur: dict) -> int:
-            st = cur.get("state") or {}
-            if "stage" in st:
-                return sum(len(d["mean_returns"]) for d in st["done"]) + len(st["current"]["mean_returns"])
-            return len(st.get("mean_returns", []))
-
-        def _republish_progress(self) -> None:
-            """Resumed: the progress of the checkpointed iterations again (an orchestrator that was
-            killed may have missed the last ones; receivers de-duplicate on (phase, iteration))."""
-            if self.checkpoint is None:
-                return
-            cur = self.checkpoint.get("current") or {}
-            histories = []
-            init = (self._ck["completed"].get("init") or {}).get("init")
-            if init is not None:
-                histories.append(("transfer_init", init, False))
-            if cur.get("phase") == "transfer_init":
-                st = cur["state"]
-                merged = {"mean_returns": [], "std_returns": []}
-                for d in list(st["done"]) + [st["current"]]:
-                    merged["mean_returns"] += d["mean_returns"]
-                    merged["std_returns"] += d["std_returns"]
-                histories.append(("transfer_init", merged, False))
-            elif cur.get("phase") in ("target", "baseline"):
-                histories.append((cur["phase"], cur["state"], True))
-            totals = {"transfer_init": self.cfg.init.iterations * len(self.cfg.init_horizons or (1,)),
-                      "target": self.cfg.improve.iterations, "baseline": self.cfg.improve.iterations}
-            for phase, h, with_eval in histories:
-                ev = h.get("eval_returns", []) if with_eval else []
-                for it, (mean, std) in enumerate(zip(h["mean_returns"], h["std_returns"])):
-                    self._progress(phase, it + 1, totals[phase], mean, std, ev[it] if it < len(ev) else float("nan"))
-
-        def _replay_final(self, final: dict) -> None:
-            """Resumed after the work was done: the results as they were, the final messages again."""
-            self.get_logger().info("resume: this learner had finished; publishing its final policy and progress")
-            try:
-                prev = json.loads(Path(self.p["results_file"]).read_text()) if self.p["results_file"] else {}
-            except (OSError, ValueError):
-                prev = {}
-            keep = {k: self.results[k] for k in ("resumed_from", "node") if k in self.results}
-            self.results.update({k: v for k, v in prev.items() if k not in ("status", "error", "wall_time")})
-            self.results.update(keep)
-            self._final(PGResult.from_checkpoint(final["result"]), final["phase"], final["total"], final["system"])
-
-        # ------------------------------------------------------------- run
-
-        def run(self) -> int:
-            self._spin = BackgroundSpin(self)
-            try:
-                self._wait_for_followers()
-                self._republish_progress()
-                self._republish_last_rollouts()
-                final = self._ck["completed"].get("final")
-                if final is not None and self.role != "source":
-                    self._replay_final(final)
-                else:
-                    getattr(self, f"_run_{self.role}")()
-            except BaseException as exc:
-                if self._held is not None:
-                    self._held, held = None, self._held
-                    held.depth, held.pending = 0, None
-                sig = signal_received()
-                interrupted = isinstance(exc, KeyboardInterrupt) or sig is not None
-                self.results["status"] = "interrupted" if interrupted else "failed"
-                self.results["error"] = f"{type(exc).__name__}: {exc}" if isinstance(exc, KeyboardInterrupt) or \
-                    not interrupted else f"KeyboardInterrupt: {sig} (surfaced as {type(exc).__name__}: {exc})"
-                self.results["recoveries"] = self._recoveries()
-                self._save()
-                cur = self._ck.get("current") or {}
-                log = self.get_logger().info if interrupted else self.get_logger().error
-                log(f"{self.results['status']} ({self.results['error']}); checkpointed: "
-                                       f"{sorted(self._ck['completed'])}" + (
-                                           f", {cur.get('phase')} after {self._iterations_in(cur)} iterations"
-                                           if cur else ""))
-                self._flush_publishers(1.0)
+                if self.p["publish_rollouts"] and res.rollouts is not None:
+                    key = {"domain": domain, "system": system, "role": f"{self.role}/{phase}", "iteration": i}
+                    self._rollouts_pub.publish(trajectories_to_msg(res.rollouts, **key,
+                                                                   stamp=self.get_clock().now().to_msg()))
+                    self._keep_last_rollouts(res.rollouts, key)
+                self._progress(phase, i, total, res.mean_returns[-1], res.std_returns[-1], ev)
+                self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=i))
+                if checkpoint:
+                    self._save_checkpoint(phase, res.checkpoint(), rng)
+            except BaseException:
+                section.__exit__(None, None, None)
                 raise
-            self.results["status"] = "done"
-            self.results["wall_time"] = time.monotonic() - self.t0
-            self.results["envs"] = {e.simulator: dict(e.stats) for e in self.envs}
+            if hold:
+                self._held = section
+            else:
+                section.__exit__(None, None, None)
+            self.get_logger().info(f"{phase} iteration {i}/{total}: mean return "
+                                   f"{res.mean_returns[-1]:.5g}" + (f", eval {ev:.5g}" if res.eval_returns else ""))
+        return cb
+
+    def _publish_traces(self, ro, system, domain: str, role: str) -> None:
+        msg = trajectories_to_msg(ro, domain=domain, system=system.name, role=role,
+                                  state_names=list(system.state_names), iteration=0,
+                                  stamp=self.get_clock().now().to_msg())
+        self._traj_pub.publish(msg)
+        self.get_logger().info(f"published {ro.n} {role} traces (H={ro.horizon}) on {self._traj_pub.topic_name}")
+
+    def _env(self, namespaces, system):
+        """One RosEnv per simulator namespace (ready); with several, a SplitEnv over them."""
+        envs = []
+        for ns in ([namespaces] if isinstance(namespaces, str) else namespaces):
+            env = RosEnv(self, ns, system, timeout=self.p["step_timeout"],
+                         connect_timeout=self.p["connect_timeout"], max_retries=self.p["max_retries"])
+            self.envs.append(env)
+            envs.append(env)
+        for env in envs:
+            env.wait_ready()
+        return envs[0] if len(envs) == 1 else SplitEnv(envs)
+
+    def _eval_starts(self, system) -> np.ndarray | None:
+        if not self.p["evaluate"]:
+            return None
+        ev = self.sc.evaluation
+        return system.sample_start(np.random.default_rng(ev.seed), ev.starts)
+
+    def _wait_latched(self, sub, msg_type, what: str, accept=None):
+        waiter = Waiter(self.context, subscriptions=[sub])
+        timeout = self.p["mapping_timeout"] or math.inf
+        deadline = time.monotonic() + timeout
+        try:
+            while True:
+                taken = sub.handle.take_message(msg_type, False)
+                if taken is not None:
+                    if accept is None or accept(taken[0]):
+                        return taken[0]
+                    continue
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise TimeoutError(f"no {what} on {sub.topic_name} within {timeout:g} s")
+                # a waiting node says what it waits for (WARN, throttled)
+                self.get_logger().warning(
+                    f"waiting for {what} on {sub.topic_name} ({sub.get_publisher_count()} publisher(s) so far)",
+                    throttle_duration_sec=10.0, skip_first=True)
+                waiter.wait(min(left, 5.0))
+        finally:
+            waiter.destroy()
+
+    def _policy_gradient(self, phase: str, env, policy, pg_cfg, rng, eval_starts):
+        """policy_gradient with a checkpoint after every iteration, resumed from one if there is."""
+        state = self._resume_state(phase)
+        resume = None
+        if state is not None:
+            self._restore_rng(rng, state)
+            resume = PGResult.from_checkpoint(state["state"])
+            self.get_logger().info(f"resume: {phase} from iteration {resume.iterations_done}")
+        return policy_gradient(env, policy, pg_cfg, rng, eval_starts=eval_starts, resume=resume,
+                               callback=self._pg_callback(phase, pg_cfg.iterations,
+                                                          resume.iterations_done if resume else 0, rng=rng))
+
+    def _final(self, res, phase: str, total: int, system: str) -> None:
+        self._ck["completed"]["final"] = {"result": res.checkpoint(), "phase": phase, "total": total,
+                                          "system": system}
+        ev = res.eval_returns[-1] if res.eval_returns else float("nan")
+        self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=total))
+        self._progress("done", total, total, res.mean_returns[-1] if res.mean_returns else float("nan"),
+                       res.std_returns[-1] if res.std_returns else float("nan"), ev)
+
+    def _keep_last_rollouts(self, ro, key: dict) -> None:
+        """The last published rollouts beside the checkpoint: a resumed learner publishes them
+        again, in case they were in flight when it stopped (receivers de-duplicate on the key)."""
+        if not self.p["checkpoint_file"]:
+            return
+        path = self.p["checkpoint_file"] + ".rollouts.npz"
+        tmp = path + ".tmp"
+        with open(tmp, "wb") as f:
+            np.savez(f, states=ro.states, actions=ro.actions, rewards=ro.rewards)
+        os.replace(tmp, path)
+        self._ck["last_rollouts"] = dict(key, file=path)
+
+    def _republish_last_rollouts(self) -> None:
+        last = (self.checkpoint or {}).get("last_rollouts")
+        if not last or not self.p["publish_rollouts"]:
+            return
+        try:
+            with np.load(last["file"]) as z:
+                from ...core.pg import Rollouts
+
+                ro = Rollouts(z["states"], z["actions"], z["rewards"])
+        except (OSError, KeyError, ValueError) as exc:
+            self.get_logger().warning(f"resume: could not read the last rollouts {last['file']}: {exc}")
+            return
+        key = {k: last[k] for k in ("domain", "system", "role", "iteration")}
+        self._rollouts_pub.publish(trajectories_to_msg(ro, **key, stamp=self.get_clock().now().to_msg()))
+        self._ck["last_rollouts"] = last
+        self.get_logger().info(f"resume: published the last checkpointed rollouts again ({key['role']}, iteration "
+                               f"{key['iteration']})")
+
+    def _flush_publishers(self, seconds: float) -> None:
+        """Wait (bounded) until every reliable reader acknowledged what was published: what this
+        learner published before it stops reaches the orchestrator and a recorder."""
+        deadline = time.monotonic() + seconds
+        for pub in (self._rollouts_pub, self._progress_pub, self._policy_pub, self._traj_pub):
+            try:
+                pub.wait_for_all_acked(_duration(max(0.0, deadline - time.monotonic())))
+            except Exception:  # noqa: BLE001 - the context may be gone
+                return
+
+    @staticmethod
+    def _iterations_in(cur: dict) -> int:
+        st = cur.get("state") or {}
+        if "stage" in st:
+            return sum(len(d["mean_returns"]) for d in st["done"]) + len(st["current"]["mean_returns"])
+        return len(st.get("mean_returns", []))
+
+    def _republish_progress(self) -> None:
+        """Resumed: the progress of the checkpointed iterations again (an orchestrator that was
+        killed may have missed the last ones; receivers de-duplicate on (phase, iteration))."""
+        if self.checkpoint is None:
+            return
+        cur = self.checkpoint.get("current") or {}
+        histories = []
+        init = (self._ck["completed"].get("init") or {}).get("init")
+        if init is not None:
+            histories.append(("transfer_init", init, False))
+        if cur.get("phase") == "transfer_init":
+            st = cur["state"]
+            merged = {"mean_returns": [], "std_returns": []}
+            for d in list(st["done"]) + [st["current"]]:
+                merged["mean_returns"] += d["mean_returns"]
+                merged["std_returns"] += d["std_returns"]
+            histories.append(("transfer_init", merged, False))
+        elif cur.get("phase") in ("target", "baseline"):
+            histories.append((cur["phase"], cur["state"], True))
+        totals = {"transfer_init": self.cfg.init.iterations * len(self.cfg.init_horizons or (1,)),
+                  "target": self.cfg.improve.iterations, "baseline": self.cfg.improve.iterations}
+        for phase, h, with_eval in histories:
+            ev = h.get("eval_returns", []) if with_eval else []
+            for it, (mean, std) in enumerate(zip(h["mean_returns"], h["std_returns"])):
+                self._progress(phase, it + 1, totals[phase], mean, std, ev[it] if it < len(ev) else float("nan"))
+
+    def _replay_final(self, final: dict) -> None:
+        """Resumed after the work was done: the results as they were, the final messages again."""
+        self.get_logger().info("resume: this learner had finished; publishing its final policy and progress")
+        try:
+            prev = json.loads(Path(self.p["results_file"]).read_text()) if self.p["results_file"] else {}
+        except (OSError, ValueError):
+            prev = {}
+        keep = {k: self.results[k] for k in ("resumed_from", "node") if k in self.results}
+        self.results.update({k: v for k, v in prev.items() if k not in ("status", "error", "wall_time")})
+        self.results.update(keep)
+        self._final(PGResult.from_checkpoint(final["result"]), final["phase"], final["total"], final["system"])
+
+    # ------------------------------------------------------------- run
+
+    def run(self) -> int:
+        self._spin = BackgroundSpin(self)
+        try:
+            self._wait_for_followers()
+            self._republish_progress()
+            self._republish_last_rollouts()
+            final = self._ck["completed"].get("final")
+            if final is not None and self.role != "source":
+                self._replay_final(final)
+            else:
+                self.task.run()
+        except BaseException as exc:
+            if self._held is not None:
+                self._held, held = None, self._held
+                held.depth, held.pending = 0, None
+            sig = signal_received()
+            interrupted = isinstance(exc, KeyboardInterrupt) or sig is not None
+            self.results["status"] = "interrupted" if interrupted else "failed"
+            self.results["error"] = f"{type(exc).__name__}: {exc}" if isinstance(exc, KeyboardInterrupt) or \
+                not interrupted else f"KeyboardInterrupt: {sig} (surfaced as {type(exc).__name__}: {exc})"
             self.results["recoveries"] = self._recoveries()
             self._save()
-            self._ck["completed"]["done"] = True
-            self._save_checkpoint()
-            if self.role == "source":
-                self._progress("done", 1, 1, float("nan"), float("nan"), float("nan"))
-            self._set_phase("done")
-            self.get_logger().info(f"done in {self.results['wall_time']:.1f} s")
-            self._flush_publishers(2.0)  # the last messages reach who follows them
-            if self.p["linger"]:
-                waiter = Waiter(self.context)
-                try:
-                    while True:
-                        waiter.wait(3600.0)
-                finally:
-                    waiter.destroy()
-            return 0
-
-        def _wait_for_followers(self) -> None:
-            """Before any work: the orchestrator on ``progress`` and (recording) the recorder on
-            ``rollouts``, so that everything published reaches them."""
-            wants = [(self._progress_pub, self.p["progress_subscribers"]),
-                     (self._rollouts_pub, self.p["rollouts_subscribers"])]
-            wants = [(pub, n) for pub, n in wants if n]
-            if not wants:
-                return
+            cur = self._ck.get("current") or {}
+            log = self.get_logger().info if interrupted else self.get_logger().error
+            log(f"{self.results['status']} ({self.results['error']}); checkpointed: "
+                                   f"{sorted(self._ck['completed'])}" + (
+                                       f", {cur.get('phase')} after {self._iterations_in(cur)} iterations"
+                                       if cur else ""))
+            self._flush_publishers(1.0)
+            raise
+        self.results["status"] = "done"
+        self.results["wall_time"] = time.monotonic() - self.t0
+        self.results["envs"] = {e.simulator: dict(e.stats) for e in self.envs}
+        self.results["recoveries"] = self._recoveries()
+        self._save()
+        self._ck["completed"]["done"] = True
+        self._save_checkpoint()
+        if self.role == "source":
+            self._progress("done", 1, 1, float("nan"), float("nan"), float("nan"))
+        self._set_phase("done")
+        self.get_logger().info(f"done in {self.results['wall_time']:.1f} s")
+        self._flush_publishers(2.0)  # the last messages reach who follows them
+        if self.p["linger"]:
             waiter = Waiter(self.context)
-            deadline = time.monotonic() + self.p["connect_timeout"]
             try:
-                for pub, want in wants:
-                    while pub.get_subscription_count() < want:
-                        if time.monotonic() > deadline:
-                            raise TimeoutError(f"{want} subscriber(s) of {pub.topic_name} did not appear within "
-                                               f"{self.p['connect_timeout']:g} s")
-                        waiter.wait(0.02)  # graph changes wake no wait set: poll the graph
+                while True:
+                    waiter.wait(3600.0)
             finally:
                 waiter.destroy()
+        return 0
 
-        def _save(self) -> None:
-            if self.p["results_file"]:
-                _write_json(self.p["results_file"], self.results)
+    def _wait_for_followers(self) -> None:
+        """Before any work: the orchestrator on ``progress`` and (recording) the recorder on
+        ``rollouts``, so that everything published reaches them."""
+        wants = [(self._progress_pub, self.p["progress_subscribers"]),
+                 (self._rollouts_pub, self.p["rollouts_subscribers"])]
+        wants = [(pub, n) for pub, n in wants if n]
+        if not wants:
+            return
+        waiter = Waiter(self.context)
+        deadline = time.monotonic() + self.p["connect_timeout"]
+        try:
+            for pub, want in wants:
+                while pub.get_subscription_count() < want:
+                    if time.monotonic() > deadline:
+                        raise TimeoutError(f"{want} subscriber(s) of {pub.topic_name} did not appear within "
+                                           f"{self.p['connect_timeout']:g} s")
+                    waiter.wait(0.02)  # graph changes wake no wait set: poll the graph
+        finally:
+            waiter.destroy()
 
-        def close(self) -> None:
-            for env in self.envs:
-                env.close()
-            self.envs = []
-            if self._spin is not None:
-                self._spin.stop()
-                self._spin = None
+    def _save(self) -> None:
+        if self.p["results_file"]:
+            _write_json(self.p["results_file"], self.results)
 
-    return LearnerNode
-
-
-def _noop(_msg) -> None:
-    pass
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+        self.envs = []
+        if self._spin is not None:
+            self._spin.stop()
+            self._spin = None
 
 
 def _duration(seconds: float):
-    from rclpy.duration import Duration
-
     return Duration(nanoseconds=int(seconds * 1e9))
 
 
-LearnerNode = lazy_node(_make_node_class, "Build the learner node (the class is created on first use).")
-
-
 def main(args=None) -> int:
-    from . import run_node
-
     return run_node(LearnerNode, args, prog="learner", deferred_signals=True,
                     help_text=lambda: help_text("learner", SUMMARY, PARAMETERS, __doc__.split("\n\n", 1)[1]))
 

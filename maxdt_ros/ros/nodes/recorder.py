@@ -38,6 +38,7 @@ messages/s on bursts.
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import signal
@@ -46,23 +47,15 @@ import threading
 import time
 import traceback
 
-NODE_NAME = "recorder"
-SUMMARY = ("Record topics of a run into a rosbag2 bag (MCAP by default, or sqlite3) with rosbags, from the raw "
-           "wire bytes; crash-safe up to the last flush.")
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
-EXTRA_HELP = """\
-flush and crash policy:
-  the bag is a rosbag2 split bag: every flush (each flush_period seconds, each flush_every messages)
-  closes the current storage file (<bag>_<i>.mcap / .db3) and atomically rewrites metadata.yaml. After
-  SIGKILL every message up to the last flush is readable; SIGINT/SIGTERM drain, close the bag and write
-  the counts per topic to <output>/recording.json.
+from ...bags import BagError, BagWriter, make_qos, make_typestore, normalize_type
+from ..params import ParameterError, declare_and_read, help_text
+from .recorder_params import EXTRA_HELP, NODE_NAME, PARAMETERS, SUMMARY
 
-examples:
-  ros2 run maxdt_ros recorder --ros-args -p output:=runs/demo/bag
-  python -m maxdt_ros.ros.nodes.recorder --ros-args -p output:=bag \\
-      -p topics:="['/source/trajectories', '/target/state']" \\
-      -p types:="['maxdt_interfaces/msg/TrajectoryBatch', 'maxdt_interfaces/msg/StateBatch']"
-  maxdt bag info bag        (or `ros2 bag info bag` on a ROS 2 install)"""
 
 #: topics of these packages' types are recorded when ``topics`` is not given
 DEFAULT_PACKAGES = ("maxdt_interfaces",)
@@ -78,74 +71,8 @@ DRAIN_QUIET_S = 0.1
 DRAIN_MAX_S = 3.0
 
 
-def _parameters():
-    from ..params import Param, nonnegative, one_of
-
-    def type_list(v):
-        from ...bags import normalize_type
-
-        try:
-            [normalize_type(t) for t in v]
-        except ValueError as exc:
-            return str(exc)
-        return None
-
-    def regex_list(v):
-        import re
-
-        for x in v:
-            try:
-                re.compile(x)
-            except re.error as exc:
-                return f"{x!r} is not a regular expression: {exc}"
-        return None
-
-    return [
-        Param("topics", None, "str_list", "topics to record (relative names resolve in the node's namespace); "
-              "unset or empty: every topic with a maxdt_interfaces type, as it appears"),
-        Param("types", None, "str_list", "their message types, in the same order (e.g. "
-              "maxdt_interfaces/msg/TrajectoryBatch); unset or empty: taken from the graph", type_list),
-        Param("output", "", "str", "bag folder to create (must not exist); empty: rosbag2_<UTC time> in the "
-              "working directory"),
-        Param("storage", "mcap", "str", "storage plugin: mcap or sqlite3", one_of("mcap", "sqlite3")),
-        Param("flush_every", 0, "int", "flush after this many messages (0: by flush_period only)",
-              lambda v: None if v >= 0 else "must be >= 0"),
-        Param("flush_period", 10.0, "float", "flush every this many seconds when there are new messages (0: "
-              "by flush_every only; with both 0 nothing is readable after SIGKILL until the bag is closed)",
-              nonnegative),
-        Param("discovery_timeout", 10.0, "float", "seconds to wait for the publishers of topics given without "
-              "types; then the recorder fails naming them (0: wait forever)", nonnegative),
-        Param("qos_depth", 1000, "int", "history depth of each subscription",
-              lambda v: None if v >= 1 else "must be >= 1"),
-        Param("exclude", None, "str_list", "without 'topics': regular expressions (Python re, full match) of "
-              "topics not to record, e.g. ['.*/state', '.*/command'] to leave out the lock-step traffic",
-              regex_list),
-        Param("transient_local_topics", None, "str_list", "topics to subscribe to transient-local even before a "
-              "publisher shows up (latched topics); their publishers must be transient-local"),
-        Param("drain_wait_publishers", 0.0, "float", "on SIGINT/SIGTERM, first wait up to this many seconds "
-              "for the publishers of the recorded topics to leave the graph, recording what they still publish "
-              "while they stop (the orchestrator sets it: a killed orchestrator stops all its nodes at once)",
-              nonnegative),
-        Param("skip_copies", False, "bool", "do not write a TrajectoryBatch that is an exact copy of one already "
-              "recorded (same topic, role, iteration and arrays: what a resumed or restarted learner publishes "
-              "again); counted per topic as skipped_copies in the summary"),
-        Param("previous_bags", None, "str_list", "with skip_copies: bags whose TrajectoryBatch messages count as "
-              "recorded already (the earlier bags of a resumed run)"),
-        Param("summary_file", "", "str", "where the counts per topic are written on exit; empty: "
-              "<output>/recording.json"),
-    ]
-
-
-def help_text_() -> str:
-    from ..params import help_text
-
-    return help_text(NODE_NAME, SUMMARY, _parameters(), EXTRA_HELP)
-
-
 def _qos_to_bag(qos):
     """An rclpy QoSProfile as the rosbags Qos that rosbag2 stores as a topic's offered profile."""
-    from ...bags import make_qos
-
     def ns(d):
         try:
             return int(d.nanoseconds)
@@ -160,319 +87,300 @@ def _qos_to_bag(qos):
                     liveliness=name(qos.liveliness), lease_ns=ns(qos.liveliness_lease_duration))
 
 
-def _make_node_class():
-    import importlib
+class RecorderNode(Node):
+    """See the module docstring. ``run()`` blocks until ``stop`` is set; ``close()`` finishes the bag."""
 
-    from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-    from ...bags import BagError, BagWriter, make_typestore, normalize_type
-    from ..params import ParameterError, declare_and_read
-
-    class RecorderNode(Node):
-        """See the module docstring. ``run()`` blocks until ``stop`` is set; ``close()`` finishes the bag."""
-
-        def __init__(self, stop: threading.Event | None = None):
-            super().__init__(NODE_NAME)
-            self.stop = stop or threading.Event()
-            p = declare_and_read(self, _parameters())
-            self.drain_wait = p["drain_wait_publishers"]
-            topics = [t for t in (p["topics"] or []) if t.strip()]
-            types = [normalize_type(t) for t in (p["types"] or []) if t.strip()]
-            if types and len(types) != len(topics):
-                raise ParameterError(f"parameter 'types': {len(types)} types for {len(topics)} topics; give one "
-                                     f"type per topic, in the same order, or none")
-            self.wanted = {}  # fully qualified topic -> type or None
-            for i, t in enumerate(topics):
-                try:
-                    name = self.resolve_topic_name(t)
-                except Exception as exc:  # noqa: BLE001 - rclpy raises several kinds for bad names
-                    raise ParameterError(f"parameter 'topics': {t!r} is not a valid topic name: {exc}") from None
-                self.wanted[name] = types[i] if types else None
-            self.record_all = not topics
-            import re
-
-            self.exclude = [re.compile(x) for x in (p["exclude"] or []) if x.strip()]
-            self.transient = {self.resolve_topic_name(t) for t in (p["transient_local_topics"] or []) if t.strip()}
-            out = p["output"] or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S", time.gmtime())
-            self.output = os.path.abspath(out)
-            if os.path.exists(self.output) and (not os.path.isdir(self.output) or os.listdir(self.output)):
-                raise ParameterError(f"parameter 'output' = {out!r}: exists already (a bag is never overwritten)")
-            self.summary_file = p["summary_file"] or os.path.join(self.output, "recording.json")
-            self.depth = p["qos_depth"]
-            self.discovery_timeout = p["discovery_timeout"]
-            self.failure: str | None = None
-            self.started = time.monotonic()
-            self.subscriptions_ = {}
-            self._classes = {}
-            self.received = 0
+    def __init__(self, stop: threading.Event | None = None):
+        super().__init__(NODE_NAME)
+        self.stop = stop or threading.Event()
+        p = declare_and_read(self, PARAMETERS)
+        self.drain_wait = p["drain_wait_publishers"]
+        topics = [t for t in (p["topics"] or []) if t.strip()]
+        types = [normalize_type(t) for t in (p["types"] or []) if t.strip()]
+        if types and len(types) != len(topics):
+            raise ParameterError(f"parameter 'types': {len(types)} types for {len(topics)} topics; give one "
+                                 f"type per topic, in the same order, or none")
+        self.wanted = {}  # fully qualified topic -> type or None
+        for i, t in enumerate(topics):
             try:
-                typestore = make_typestore(sorted({t for t in self.wanted.values() if t}))
-            except BagError as exc:
-                raise ParameterError(f"parameter 'types': {exc}") from None
-            self.writer = BagWriter(self.output, storage=p["storage"], flush_every=p["flush_every"],
-                                    typestore=typestore,
-                                    custom_data={"recorder": "maxdt_ros recorder", "node": self.get_fully_qualified_name()})
-            self._flushes = 0
-            self.skipped: dict[str, int] = {}
-            self._digests: set | None = None
-            if p["skip_copies"]:
-                from ...bags import TRAJECTORY_TYPE, trajectory_digests
+                name = self.resolve_topic_name(t)
+            except Exception as exc:  # noqa: BLE001 - rclpy raises several kinds for bad names
+                raise ParameterError(f"parameter 'topics': {t!r} is not a valid topic name: {exc}") from None
+            self.wanted[name] = types[i] if types else None
+        self.record_all = not topics
+        import re
 
-                self._traj_type, self._traj_store = TRAJECTORY_TYPE, make_typestore([TRAJECTORY_TYPE])
-                self._digests = set()
-                for prev in [b for b in (p["previous_bags"] or []) if b.strip()]:
-                    try:
-                        found = trajectory_digests([prev])
-                    except BagError as exc:  # an unreadable old bag must not stop this recording
-                        self.get_logger().warning(f"previous bag not used for skip_copies: {exc}")
-                        continue
-                    self._digests |= found
-                    self.get_logger().info(f"skip_copies: {len(found)} trajectory batches of {prev} count as "
-                                           f"recorded")
-            try:
-                for name, msgtype in self.wanted.items():
-                    if msgtype:
-                        self._subscribe(name, msgtype)
-            except BagError as exc:
-                self.writer.close()
-                self._remove_empty_bag()
-                raise ParameterError(f"parameter 'types': {exc}") from None
-            if self.record_all or any(t is None for t in self.wanted.values()):
-                self._poll = self.create_timer(GRAPH_POLL_S, self._discover)
-            if p["flush_period"] > 0:
-                self._flush_timer = self.create_timer(p["flush_period"], self.flush)
-            what = ", ".join(f"{k} ({v or 'type from the graph'})" for k, v in self.wanted.items()) or \
-                f"every {'/'.join(DEFAULT_PACKAGES)} topic"
-            self.get_logger().info(f"recording {what} into {self.output} ({p['storage']}; flush every "
-                                   f"{p['flush_period']:g} s / {p['flush_every']} messages)")
+        self.exclude = [re.compile(x) for x in (p["exclude"] or []) if x.strip()]
+        self.transient = {self.resolve_topic_name(t) for t in (p["transient_local_topics"] or []) if t.strip()}
+        out = p["output"] or time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S", time.gmtime())
+        self.output = os.path.abspath(out)
+        if os.path.exists(self.output) and (not os.path.isdir(self.output) or os.listdir(self.output)):
+            raise ParameterError(f"parameter 'output' = {out!r}: exists already (a bag is never overwritten)")
+        self.summary_file = p["summary_file"] or os.path.join(self.output, "recording.json")
+        self.depth = p["qos_depth"]
+        self.discovery_timeout = p["discovery_timeout"]
+        self.failure: str | None = None
+        self.started = time.monotonic()
+        self.subscriptions_ = {}
+        self._classes = {}
+        self.received = 0
+        try:
+            typestore = make_typestore(sorted({t for t in self.wanted.values() if t}))
+        except BagError as exc:
+            raise ParameterError(f"parameter 'types': {exc}") from None
+        self.writer = BagWriter(self.output, storage=p["storage"], flush_every=p["flush_every"],
+                                typestore=typestore,
+                                custom_data={"recorder": "maxdt_ros recorder", "node": self.get_fully_qualified_name()})
+        self._flushes = 0
+        self.skipped: dict[str, int] = {}
+        self._digests: set | None = None
+        if p["skip_copies"]:
+            from ...bags import TRAJECTORY_TYPE, trajectory_digests
 
-        # ------------------------------------------------------------------ subscriptions
-
-        def _msg_class(self, msgtype: str):
-            if msgtype not in self._classes:
-                pkg, _, name = msgtype.split("/")
+            self._traj_type, self._traj_store = TRAJECTORY_TYPE, make_typestore([TRAJECTORY_TYPE])
+            self._digests = set()
+            for prev in [b for b in (p["previous_bags"] or []) if b.strip()]:
                 try:
-                    self._classes[msgtype] = getattr(importlib.import_module(f"{pkg}.msg"), name)
-                except (ImportError, AttributeError) as exc:
-                    raise BagError(f"message type {msgtype} is not importable here ({exc}); is its package "
-                                   f"built and on the path?") from None
-            return self._classes[msgtype]
+                    found = trajectory_digests([prev])
+                except BagError as exc:  # an unreadable old bag must not stop this recording
+                    self.get_logger().warning(f"previous bag not used for skip_copies: {exc}")
+                    continue
+                self._digests |= found
+                self.get_logger().info(f"skip_copies: {len(found)} trajectory batches of {prev} count as "
+                                       f"recorded")
+        try:
+            for name, msgtype in self.wanted.items():
+                if msgtype:
+                    self._subscribe(name, msgtype)
+        except BagError as exc:
+            self.writer.close()
+            self._remove_empty_bag()
+            raise ParameterError(f"parameter 'types': {exc}") from None
+        if self.record_all or any(t is None for t in self.wanted.values()):
+            self._poll = self.create_timer(GRAPH_POLL_S, self._discover)
+        if p["flush_period"] > 0:
+            self._flush_timer = self.create_timer(p["flush_period"], self.flush)
+        what = ", ".join(f"{k} ({v or 'type from the graph'})" for k, v in self.wanted.items()) or \
+            f"every {'/'.join(DEFAULT_PACKAGES)} topic"
+        self.get_logger().info(f"recording {what} into {self.output} ({p['storage']}; flush every "
+                               f"{p['flush_period']:g} s / {p['flush_every']} messages)")
 
-        def _subscription_qos(self, topic: str):
-            pubs = self.get_publishers_info_by_topic(topic)
-            qos = QoSProfile(depth=self.depth, history=HistoryPolicy.KEEP_LAST,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL if topic in self.transient
-                             else DurabilityPolicy.VOLATILE)
-            if pubs:
-                if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in pubs):
-                    qos.reliability = ReliabilityPolicy.BEST_EFFORT
-                if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in pubs):
-                    qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
-                elif topic in self.transient:
-                    self.get_logger().warning(f"{topic}: a publisher is volatile: subscribing volatile, not "
-                                              f"transient-local")
-                    qos.durability = DurabilityPolicy.VOLATILE
-            return qos, [_qos_to_bag(i.qos_profile) for i in pubs]
+    # ------------------------------------------------------------------ subscriptions
 
-        def _offered(self, topic: str) -> list:
+    def _msg_class(self, msgtype: str):
+        if msgtype not in self._classes:
+            pkg, _, name = msgtype.split("/")
             try:
-                return [_qos_to_bag(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
-            except Exception:  # noqa: BLE001 - the context may be shut down at close
-                return []
+                self._classes[msgtype] = getattr(importlib.import_module(f"{pkg}.msg"), name)
+            except (ImportError, AttributeError) as exc:
+                raise BagError(f"message type {msgtype} is not importable here ({exc}); is its package "
+                               f"built and on the path?") from None
+        return self._classes[msgtype]
 
-        def _add_to_bag(self, topic: str) -> None:
-            # A topic enters the bag with its first message, so that the offered QoS stored for it
-            # is the publishers' (rosbags matches a storage file's connections to metadata.yaml by
-            # topic, type and QoS: the profile must not change once a file holds the topic).
-            self.writer.add_topic(topic, self.wanted[topic], self._offered(topic))
+    def _subscription_qos(self, topic: str):
+        pubs = self.get_publishers_info_by_topic(topic)
+        qos = QoSProfile(depth=self.depth, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if topic in self.transient
+                         else DurabilityPolicy.VOLATILE)
+        if pubs:
+            if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in pubs):
+                qos.reliability = ReliabilityPolicy.BEST_EFFORT
+            if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in pubs):
+                qos.durability = DurabilityPolicy.TRANSIENT_LOCAL
+            elif topic in self.transient:
+                self.get_logger().warning(f"{topic}: a publisher is volatile: subscribing volatile, not "
+                                          f"transient-local")
+                qos.durability = DurabilityPolicy.VOLATILE
+        return qos, [_qos_to_bag(i.qos_profile) for i in pubs]
 
-        def _subscribe(self, topic: str, msgtype: str) -> None:
-            cls = self._msg_class(msgtype)
-            qos, _ = self._subscription_qos(topic)
-            self.subscriptions_[topic] = self.create_subscription(
-                cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
-            self.wanted[topic] = msgtype
-            self.get_logger().info(f"subscribed to {topic} ({msgtype}, {qos.reliability.name.lower()}, "
-                                   f"{qos.durability.name.lower()}, depth {qos.depth})")
+    def _offered(self, topic: str) -> list:
+        try:
+            return [_qos_to_bag(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
+        except Exception:  # noqa: BLE001 - the context may be shut down at close
+            return []
 
-        def _remove_empty_bag(self) -> None:
-            if self.writer.message_count == 0:
-                for name in ("metadata.yaml",):
-                    try:
-                        os.unlink(os.path.join(self.output, name))
-                    except OSError:
-                        pass
+    def _add_to_bag(self, topic: str) -> None:
+        # A topic enters the bag with its first message, so that the offered QoS stored for it
+        # is the publishers' (rosbags matches a storage file's connections to metadata.yaml by
+        # topic, type and QoS: the profile must not change once a file holds the topic).
+        self.writer.add_topic(topic, self.wanted[topic], self._offered(topic))
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        cls = self._msg_class(msgtype)
+        qos, _ = self._subscription_qos(topic)
+        self.subscriptions_[topic] = self.create_subscription(
+            cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+        self.wanted[topic] = msgtype
+        self.get_logger().info(f"subscribed to {topic} ({msgtype}, {qos.reliability.name.lower()}, "
+                               f"{qos.durability.name.lower()}, depth {qos.depth})")
+
+    def _remove_empty_bag(self) -> None:
+        if self.writer.message_count == 0:
+            for name in ("metadata.yaml",):
                 try:
-                    os.rmdir(self.output)
+                    os.unlink(os.path.join(self.output, name))
                 except OSError:
                     pass
-
-        def _discover(self) -> None:
             try:
-                self._discover_()
-            except BagError as exc:
-                self._fail(str(exc))
+                os.rmdir(self.output)
+            except OSError:
+                pass
 
-        def _discover_(self) -> None:
-            graph = dict(self.get_topic_names_and_types())
-            for topic, types in graph.items():
-                if topic in self.subscriptions_:
+    def _discover(self) -> None:
+        try:
+            self._discover_()
+        except BagError as exc:
+            self._fail(str(exc))
+
+    def _discover_(self) -> None:
+        graph = dict(self.get_topic_names_and_types())
+        for topic, types in graph.items():
+            if topic in self.subscriptions_:
+                continue
+            if topic in self.wanted and self.wanted[topic] is None:
+                if not self.get_publishers_info_by_topic(topic):
                     continue
-                if topic in self.wanted and self.wanted[topic] is None:
-                    if not self.get_publishers_info_by_topic(topic):
-                        continue
-                    if len(types) != 1:
-                        self._fail(f"topic {topic} has several types in the graph ({', '.join(types)}); give "
-                                   f"'types'")
-                        return
-                    self._subscribe(topic, normalize_type(types[0]))
-                elif self.record_all and topic not in self.wanted and not any(r.fullmatch(topic) for r in self.exclude):
-                    mine = [t for t in types if t.split("/")[0] in DEFAULT_PACKAGES]
-                    if mine and self.get_publishers_info_by_topic(topic):
-                        self._subscribe(topic, normalize_type(mine[0]))
-            missing = [t for t, v in self.wanted.items() if v is None]
-            if not missing and not self.record_all:
-                self._poll.cancel()
-            elif missing and self.discovery_timeout > 0 and time.monotonic() - self.started > self.discovery_timeout:
-                self._fail(f"no publisher of {', '.join(missing)} appeared within discovery_timeout = "
-                           f"{self.discovery_timeout:g} s, so their types are unknown (give 'types' to subscribe "
-                           f"before the publishers start)")
+                if len(types) != 1:
+                    self._fail(f"topic {topic} has several types in the graph ({', '.join(types)}); give "
+                               f"'types'")
+                    return
+                self._subscribe(topic, normalize_type(types[0]))
+            elif self.record_all and topic not in self.wanted and not any(r.fullmatch(topic) for r in self.exclude):
+                mine = [t for t in types if t.split("/")[0] in DEFAULT_PACKAGES]
+                if mine and self.get_publishers_info_by_topic(topic):
+                    self._subscribe(topic, normalize_type(mine[0]))
+        missing = [t for t, v in self.wanted.items() if v is None]
+        if not missing and not self.record_all:
+            self._poll.cancel()
+        elif missing and self.discovery_timeout > 0 and time.monotonic() - self.started > self.discovery_timeout:
+            self._fail(f"no publisher of {', '.join(missing)} appeared within discovery_timeout = "
+                       f"{self.discovery_timeout:g} s, so their types are unknown (give 'types' to subscribe "
+                       f"before the publishers start)")
 
-        def _fail(self, why: str) -> None:
-            self.failure = why
-            self.get_logger().error(why)
-            self.stop.set()
+    def _fail(self, why: str) -> None:
+        self.failure = why
+        self.get_logger().error(why)
+        self.stop.set()
 
-        # ------------------------------------------------------------------ writing
+    # ------------------------------------------------------------------ writing
 
-        def _on_message(self, topic: str, data: bytes) -> None:
-            self._record(topic, data)
-            # Fast path: take what else this subscription already holds (up to TAKE_BATCH) without
-            # a round through the executor, which rebuilds its wait set per callback (measured:
-            # about 2x the messages/s on bursts). Same call the executor makes; skipped if absent.
-            sub = self.subscriptions_.get(topic)
-            take = getattr(getattr(sub, "handle", None), "take_message", None)
-            if take is None:
-                return
-            for _ in range(TAKE_BATCH):
-                with sub.handle:
-                    got = take(sub.msg_type, True)
-                if got is None:
-                    break
-                self._record(topic, got[0])
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self._record(topic, data)
+        # Fast path: take what else this subscription already holds (up to TAKE_BATCH) without
+        # a round through the executor, which rebuilds its wait set per callback (measured:
+        # about 2x the messages/s on bursts). Same call the executor makes; skipped if absent.
+        sub = self.subscriptions_.get(topic)
+        take = getattr(getattr(sub, "handle", None), "take_message", None)
+        if take is None:
+            return
+        for _ in range(TAKE_BATCH):
+            with sub.handle:
+                got = take(sub.msg_type, True)
+            if got is None:
+                break
+            self._record(topic, got[0])
 
-        def _is_copy(self, topic: str, data: bytes) -> bool:
-            """skip_copies: True for a TrajectoryBatch already recorded (remembered otherwise)."""
-            from ...bags import batch_digest
+    def _is_copy(self, topic: str, data: bytes) -> bool:
+        """skip_copies: True for a TrajectoryBatch already recorded (remembered otherwise)."""
+        from ...bags import batch_digest
 
-            try:
-                d = batch_digest(topic, self._traj_store.deserialize_cdr(bytes(data), self._traj_type))
-            except Exception:  # noqa: BLE001 - not decodable here: record it as it is
-                return False
-            if d in self._digests:
-                self.skipped[topic] = self.skipped.get(topic, 0) + 1
-                self.get_logger().info(f"{topic}: skipped an exact copy of a recorded batch "
-                                       f"({sum(self.skipped.values())} so far)")
-                return True
-            self._digests.add(d)
+        try:
+            d = batch_digest(topic, self._traj_store.deserialize_cdr(bytes(data), self._traj_type))
+        except Exception:  # noqa: BLE001 - not decodable here: record it as it is
             return False
+        if d in self._digests:
+            self.skipped[topic] = self.skipped.get(topic, 0) + 1
+            self.get_logger().info(f"{topic}: skipped an exact copy of a recorded batch "
+                                   f"({sum(self.skipped.values())} so far)")
+            return True
+        self._digests.add(d)
+        return False
 
-        def _record(self, topic: str, data: bytes) -> None:
-            self.received += 1
-            if self._digests is not None and self.wanted.get(topic) == self._traj_type and self._is_copy(topic, data):
-                return
+    def _record(self, topic: str, data: bytes) -> None:
+        self.received += 1
+        if self._digests is not None and self.wanted.get(topic) == self._traj_type and self._is_copy(topic, data):
+            return
+        if topic not in self.writer.topics:
+            self._add_to_bag(topic)
+        flushed_before = len(self.writer.segments)
+        self.writer.write(topic, data, self.get_clock().now().nanoseconds)
+        if len(self.writer.segments) != flushed_before:
+            self._log_flush()
+
+    def flush(self) -> None:
+        if self.writer.flush():
+            self._log_flush()
+
+    def _log_flush(self) -> None:
+        self._flushes += 1
+        self.get_logger().info(f"flushed: {self.writer.flushed_count} messages readable in "
+                               f"{len(self.writer.segments)} files")
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def run(self) -> int:
+        from rclpy.executors import SingleThreadedExecutor
+
+        ex = SingleThreadedExecutor
+        if os.environ.get("MAXDT_RECORDER_EXECUTOR", "events") == "events":
+            try:  # about half the CPU per message of SingleThreadedExecutor (measured, Kilted)
+                from rclpy.experimental import EventsExecutor as ex
+            except ImportError:  # older rclpy
+                pass
+        self.executor_ = ex(context=self.context)
+        self.executor_.add_node(self)
+        while not self.stop.is_set():
+            self.executor_.spin_once(timeout_sec=TICK_S)
+        return 1 if self.failure else 0
+
+    def drain(self) -> int:
+        """Take the messages already delivered (after a stop signal); returns how many."""
+        ex = getattr(self, "executor_", None)
+        if ex is None:
+            return 0
+        before, t0 = self.received, time.monotonic()
+        if self.drain_wait > 0:
+            def publishers() -> int:
+                return sum(self.count_publishers(t) for t in self.subscriptions_)
+
+            if publishers():
+                self.get_logger().info(f"stopping: waiting up to {self.drain_wait:g} s for the {publishers()} "
+                                       f"publishers of the recorded topics to leave")
+            while publishers() and time.monotonic() - t0 < self.drain_wait:
+                ex.spin_once(timeout_sec=TICK_S)  # records what they publish; the graph is re-read each tick
+            t0 = time.monotonic()
+        while time.monotonic() - t0 < DRAIN_MAX_S:
+            n = self.received
+            ex.spin_once(timeout_sec=DRAIN_QUIET_S)
+            if self.received == n:
+                break
+        return self.received - before
+
+    def close(self) -> dict | None:
+        if getattr(self, "writer", None) is None or self.writer.closed:
+            return None
+        drained = 0
+        try:
+            drained = self.drain()
+        except Exception as exc:  # noqa: BLE001 - the context may be gone: close the bag anyway
+            self.get_logger().warning(f"could not drain pending messages: {exc}")
+        for topic in self.subscriptions_:  # subscribed, silent: listed with 0 messages
             if topic not in self.writer.topics:
                 self._add_to_bag(topic)
-            flushed_before = len(self.writer.segments)
-            self.writer.write(topic, data, self.get_clock().now().nanoseconds)
-            if len(self.writer.segments) != flushed_before:
-                self._log_flush()
-
-        def flush(self) -> None:
-            if self.writer.flush():
-                self._log_flush()
-
-        def _log_flush(self) -> None:
-            self._flushes += 1
-            self.get_logger().info(f"flushed: {self.writer.flushed_count} messages readable in "
-                                   f"{len(self.writer.segments)} files")
-
-        # ------------------------------------------------------------------ lifecycle
-
-        def run(self) -> int:
-            from rclpy.executors import SingleThreadedExecutor
-
-            ex = SingleThreadedExecutor
-            if os.environ.get("MAXDT_RECORDER_EXECUTOR", "events") == "events":
-                try:  # about half the CPU per message of SingleThreadedExecutor (measured, Kilted)
-                    from rclpy.experimental import EventsExecutor as ex
-                except ImportError:  # older rclpy
-                    pass
-            self.executor_ = ex(context=self.context)
-            self.executor_.add_node(self)
-            while not self.stop.is_set():
-                self.executor_.spin_once(timeout_sec=TICK_S)
-            return 1 if self.failure else 0
-
-        def drain(self) -> int:
-            """Take the messages already delivered (after a stop signal); returns how many."""
-            ex = getattr(self, "executor_", None)
-            if ex is None:
-                return 0
-            before, t0 = self.received, time.monotonic()
-            if self.drain_wait > 0:
-                def publishers() -> int:
-                    return sum(self.count_publishers(t) for t in self.subscriptions_)
-
-                if publishers():
-                    self.get_logger().info(f"stopping: waiting up to {self.drain_wait:g} s for the {publishers()} "
-                                           f"publishers of the recorded topics to leave")
-                while publishers() and time.monotonic() - t0 < self.drain_wait:
-                    ex.spin_once(timeout_sec=TICK_S)  # records what they publish; the graph is re-read each tick
-                t0 = time.monotonic()
-            while time.monotonic() - t0 < DRAIN_MAX_S:
-                n = self.received
-                ex.spin_once(timeout_sec=DRAIN_QUIET_S)
-                if self.received == n:
-                    break
-            return self.received - before
-
-        def close(self) -> dict | None:
-            if getattr(self, "writer", None) is None or self.writer.closed:
-                return None
-            drained = 0
-            try:
-                drained = self.drain()
-            except Exception as exc:  # noqa: BLE001 - the context may be gone: close the bag anyway
-                self.get_logger().warning(f"could not drain pending messages: {exc}")
-            for topic in self.subscriptions_:  # subscribed, silent: listed with 0 messages
-                if topic not in self.writer.topics:
-                    self._add_to_bag(topic)
-            summary = self.writer.close()
-            summary.update(clean_exit=self.failure is None, failure=self.failure, drained_on_stop=drained,
-                           skipped_copies=dict(self.skipped),
-                           wall_time_s=round(time.monotonic() - self.started, 3))
-            try:
-                with open(self.summary_file, "w", encoding="utf-8") as fh:
-                    json.dump(summary, fh, indent=2)
-            except OSError as exc:
-                self.get_logger().error(f"could not write {self.summary_file}: {exc}")
-            counts = ", ".join(f"{t}: {v['count']}" for t, v in summary["topics"].items()) or "no topics"
-            self.get_logger().info(f"closed {self.output}: {summary['messages']} messages in "
-                                   f"{len(summary['files'])} files, {summary['bytes']} bytes ({counts})")
-            return summary
-
-    return RecorderNode
-
-
-def __getattr__(name):
-    if name == "RecorderNode":  # built lazily so that --help needs no ROS
-        cls = _make_node_class()
-        globals()["RecorderNode"] = cls
-        return cls
-    raise AttributeError(name)
+        summary = self.writer.close()
+        summary.update(clean_exit=self.failure is None, failure=self.failure, drained_on_stop=drained,
+                       skipped_copies=dict(self.skipped),
+                       wall_time_s=round(time.monotonic() - self.started, 3))
+        try:
+            with open(self.summary_file, "w", encoding="utf-8") as fh:
+                json.dump(summary, fh, indent=2)
+        except OSError as exc:
+            self.get_logger().error(f"could not write {self.summary_file}: {exc}")
+        counts = ", ".join(f"{t}: {v['count']}" for t, v in summary["topics"].items()) or "no topics"
+        self.get_logger().info(f"closed {self.output}: {summary['messages']} messages in "
+                               f"{len(summary['files'])} files, {summary['bytes']} bytes ({counts})")
+        return summary
 
 
 def main(args=None) -> int:
@@ -481,11 +389,8 @@ def main(args=None) -> int:
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     plain = argv[: len(argv) - len(ros_args)]
     if any(a in ("-h", "--help") for a in plain):
-        print(help_text_())
+        print(help_text(NODE_NAME, SUMMARY, PARAMETERS, EXTRA_HELP))
         return 0
-
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
     from ..params import ParameterError
 
@@ -501,7 +406,7 @@ def main(args=None) -> int:
         signal.signal(sig, on_signal)
     node, rc = None, 0
     try:
-        node = __getattr__("RecorderNode")(stop)
+        node = RecorderNode(stop)
         rc = node.run()
     except ParameterError as exc:
         print(f"{NODE_NAME}: error: {exc}", file=sys.stderr, flush=True)

@@ -44,57 +44,32 @@ in a second thread.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
+import re
 import threading
 import time
 import uuid
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, String
 
-import dataclasses
-import re
+from maxdt_interfaces.msg import CommandBatch, StateBatch
+from maxdt_interfaces.srv import Reset
 
-from ..params import Param, ParameterError, declare_and_read, help_text, nonnegative, one_of, positive
-from . import BackgroundSpin, lazy_node
-
-NODE_NAME = "simulator"
-SUMMARY = ("Simulate one of the systems (mass_spring_damper, cart_pole, three_link_cart_pole, quadrotor) for a "
-           "batch of environments; lock-step (one dt per command) or free-run (timer at 1/dt).")
-
-PARAMETERS = [
-    Param("system", "cart_pole", "str", "registered system name (maxdt systems lists them)"),
-    Param("mode", "lockstep", "str", "lockstep: one dt per CommandBatch; freerun: a timer at 1/dt holds the "
-          "last Float64MultiArray command", one_of("lockstep", "freerun")),
-    Param("batch_size", 1, "int", "environments simulated before the first reset (and in free-run); a reset "
-          "sets the batch to its n", lambda v: None if v >= 1 else "must be >= 1"),
-    Param("dt", 0.0, "float", "integration step in seconds; 0 = the system's default", nonnegative),
-    Param("substeps", 0, "int", "RK4 sub-steps per control step; 0 = the system's default",
-          lambda v: None if v >= 0 else "must be >= 0"),
-    Param("action_limit", None, "float_list", "per-action saturation limits; unset = the system's default "
-          "(declared with that value, so `ros2 param dump` shows and reloads it)"),
-    Param("start_spread", None, "float_list", "free-run start states are drawn from goal +- start_spread; "
-          "unset = the system's default (declared with that value)"),
-    Param("seed", 0, "int", "seed of the free-run start states only (the dynamics are deterministic)"),
-    Param("realtime_factor", 1.0, "float", "free-run: simulated seconds per wall second (timer period dt / "
-          "factor)", lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
-    Param("joint_states_rate", 50.0, "float", "lock-step: at most this many joint_states/imu messages per "
-          "second (0: none); free-run publishes one per tick", nonnegative),
-    Param("frame_id", "", "str", "header.frame_id of the published messages"),
-    Param("diagnostics_rate", 1.0, "float", "diagnostics (JSON) and /diagnostics (DiagnosticArray) are published "
-          "this often, and at once on a reset or a rejection", positive),
-]
-
-#: how the physical parameters' descriptions end (``ros2 param describe``)
-RUNTIME_NOTE = ("changeable at run time (ros2 param set): validated, a bad value is refused with the reason; "
-                "applied at the next reset (lock-step) or tick (free-run)")
-
-#: parameters whose unset default is the system's own value (declared once the system is known)
-_SYSTEM_DEFAULTS = {"action_limit": "default_action_limit", "start_spread": "default_start_spread"}
-
-EXTRA_HELP = ("physical parameters: params.<name> (e.g. -p params.pole_mass:=0.2, or a `params:` mapping in a "
-              "--params-file); `maxdt systems` lists each system's parameters.")
+from ...core.systems import SYSTEMS, make_system, system_names
+from .. import qos
+from ..convert import ConversionError, request_to_states, states_to_msg
+from ..params import ParameterError, declare_and_read, help_text
+from ..waitset import ManualCallbackGroup, Waiter
+from . import BackgroundSpin, run_node
+from .simulator_params import EXTRA_HELP, NODE_NAME, PARAMETERS, RUNTIME_NOTE, SUMMARY, SYSTEM_DEFAULTS
 
 
 def _system_kwargs(p: dict) -> dict:
@@ -153,418 +128,387 @@ def wrap_angles(x):
     return (np.asarray(x) + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _make_node_class():
-    from rclpy.node import Node
-    from std_msgs.msg import Float64MultiArray, String
+class SimulatorNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        p = declare_and_read(self, PARAMETERS[:1])
+        if p["system"] not in system_names():
+            raise ParameterError(f"parameter 'system' = {p['system']!r}: unknown system; known: "
+                                 f"{', '.join(system_names())}")
+        cls = SYSTEMS[p["system"]]
+        # the system-dependent defaults are declared with the system's values (not unset), so a
+        # `ros2 param dump` holds numbers that load back with --params-file
+        specs = [dataclasses.replace(spec, default=[float(x) for x in getattr(cls, SYSTEM_DEFAULTS[spec.name])])
+                 if spec.name in SYSTEM_DEFAULTS else spec for spec in PARAMETERS[1:]]
+        p.update(declare_and_read(self, specs))
+        overrides = self._physical_parameters(p["system"])
+        try:
+            self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
+        except ValueError as exc:
+            m = re.search(r"parameter '(\w+)'", str(exc))
+            if m:
+                raise ParameterError(f"parameter 'params.{m.group(1)}': {exc}") from None
+            raise ParameterError(f"invalid system parameters: {exc}") from None
+        self.p = p
+        self._overrides = overrides
+        self._pending = None  # (overrides, system) of an accepted `param set`, applied at the next reset
+        self.mode = p["mode"]
+        sys_ = self.system
+        self._m, self._k = sys_.state_dim, sys_.action_dim
+        self._names = list(sys_.state_names)
+        self._angles = list(getattr(sys_, "angle_indices", ()))
+        rng = np.random.default_rng(p["seed"])
+        self._states = sys_.sample_start(rng, p["batch_size"])
+        self._episode = 0
+        self._step = 0
+        self._has_episode = self.mode == "freerun"
+        self._last_cmd = None
+        self._last_state_msg = None
+        self._last_actions = np.zeros((p["batch_size"], self._k))
+        self.counters = {"steps": 0, "resets": 0, "rejected_commands": 0, "rejected_resets": 0,
+                         "retransmits": 0}
+        self._last_error = ""
+        self._lock = threading.Lock()
 
-    from maxdt_interfaces.msg import CommandBatch, StateBatch
-    from maxdt_interfaces.srv import Reset
+        hot = ManualCallbackGroup() if self.mode == "lockstep" else None
+        self._state_pub = self.create_publisher(StateBatch, "state", qos.STATE)
+        self._desc_pub = self.create_publisher(String, "description", qos.LATCHED)
+        self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
+        self._diag_array_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_lock = threading.Lock()
+        self._last_reject_time = -math.inf
+        self._sensor_pub, self._sensor_msg = self._make_sensor_publisher()
+        self._reset_srv = self.create_service(Reset, "reset", self._on_reset, callback_group=hot)
+        if self.mode == "lockstep":
+            self._cmd_sub = self.create_subscription(CommandBatch, "command", self._on_command, qos.COMMAND,
+                                                     callback_group=hot)
+            self._timer = None
+        else:
+            self._cmd_sub = self.create_subscription(Float64MultiArray, "command", self._on_freerun_command,
+                                                     qos.FREERUN_COMMAND)
+            self._timer = self.create_timer(sys_.dt / p["realtime_factor"], self._tick)
+        self._sensor_period = (1.0 / p["joint_states_rate"]) if p["joint_states_rate"] > 0 else math.inf
+        self._sensor_next = 0.0
+        self._out = StateBatch()
+        self._out.header.frame_id = p["frame_id"]
+        # a new instance id per process: a client sees that the simulator was restarted (and its
+        # episode lost) as soon as the new instance's latched description reaches it
+        self.instance = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        self._desc_pub.publish(String(data=json.dumps({**describe(sys_, self.mode, p["batch_size"]),
+                                                       "instance": self.instance})))
+        self._publish_diagnostics()
+        # steady diagnostics (a reset or a rejection also publishes at once): never stale
+        self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._spin = None  # the executor thread of run()
+        self.get_logger().info(
+            f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
+            + (f", params {overrides}" if overrides else ""))
 
-    from ...core.systems import make_system, system_names
-    from .. import qos
-    from ..convert import ConversionError, request_to_states, states_to_msg
-    from rclpy.executors import ExternalShutdownException
+    # ----------------------------------------------------------------- parameters
 
-    from ..waitset import ManualCallbackGroup, Waiter
+    def _physical_parameters(self, system: str) -> dict:
+        """``params.<name>`` for each physical parameter of ``system``; unknown names are errors."""
+        from rcl_interfaces.msg import ParameterDescriptor
 
-    class SimulatorNode(Node):
-        def __init__(self, **kwargs) -> None:
-            super().__init__(NODE_NAME, **kwargs)
-            p = declare_and_read(self, PARAMETERS[:1])
-            if p["system"] not in system_names():
-                raise ParameterError(f"parameter 'system' = {p['system']!r}: unknown system; known: "
-                                     f"{', '.join(system_names())}")
-            from ...core.systems import SYSTEMS
+        defaults = SYSTEMS[system].parameter_defaults
+        given = {}
+        overrides = getattr(self, "_parameter_overrides", {}) or {}
+        unknown = sorted(k[len("params."):] for k in overrides
+                         if k.startswith("params.") and k[len("params."):] not in defaults)
+        if unknown:
+            raise ParameterError(f"parameter 'params.{unknown[0]}': {system} has no parameter {unknown[0]!r}; "
+                                 f"known: {', '.join(defaults)}")
+        for name, default in defaults.items():
+            desc = ParameterDescriptor(description=f"{system} physical parameter {name} (default {default:g}); "
+                                                   f"{RUNTIME_NOTE}",
+                                       read_only=False, dynamic_typing=True)
+            value = self.declare_parameter(f"params.{name}", float(default), desc).value
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(f"parameter 'params.{name}': expected a number, got {value!r}")
+            if float(value) != float(default):
+                given[name] = float(value)
+        return given
 
-            cls = SYSTEMS[p["system"]]
-            # the system-dependent defaults are declared with the system's values (not unset), so a
-            # `ros2 param dump` holds numbers that load back with --params-file
-            specs = [dataclasses.replace(spec, default=[float(x) for x in getattr(cls, _SYSTEM_DEFAULTS[spec.name])])
-                     if spec.name in _SYSTEM_DEFAULTS else spec for spec in PARAMETERS[1:]]
-            p.update(declare_and_read(self, specs))
-            overrides = self._physical_parameters(p["system"])
-            try:
-                self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
-            except ValueError as exc:
-                m = re.search(r"parameter '(\w+)'", str(exc))
-                if m:
-                    raise ParameterError(f"parameter 'params.{m.group(1)}': {exc}") from None
-                raise ParameterError(f"invalid system parameters: {exc}") from None
-            self.p = p
-            self._overrides = overrides
-            self._pending = None  # (overrides, system) of an accepted `param set`, applied at the next reset
-            self.mode = p["mode"]
-            sys_ = self.system
-            self._m, self._k = sys_.state_dim, sys_.action_dim
-            self._names = list(sys_.state_names)
-            self._angles = list(getattr(sys_, "angle_indices", ()))
-            rng = np.random.default_rng(p["seed"])
-            self._states = sys_.sample_start(rng, p["batch_size"])
-            self._episode = 0
-            self._step = 0
-            self._has_episode = self.mode == "freerun"
-            self._last_cmd = None
-            self._last_state_msg = None
-            self._last_actions = np.zeros((p["batch_size"], self._k))
-            self.counters = {"steps": 0, "resets": 0, "rejected_commands": 0, "rejected_resets": 0,
-                             "retransmits": 0}
-            self._last_error = ""
-            self._lock = threading.Lock()
+    def _on_set_parameters(self, params):
+        """``ros2 param set`` of ``params.<name>``: validated by building the system with the
+        new values (a bad value is refused with the reason); applied at the next reset
+        (lock-step) or tick (free-run), when the description is published again."""
+        from rcl_interfaces.msg import SetParametersResult
 
-            hot = ManualCallbackGroup() if self.mode == "lockstep" else None
-            self._state_pub = self.create_publisher(StateBatch, "state", qos.STATE)
-            self._desc_pub = self.create_publisher(String, "description", qos.LATCHED)
-            self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
-            from diagnostic_msgs.msg import DiagnosticArray
-
-            self._diag_array_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-            self._diag_lock = threading.Lock()
-            self._last_reject_time = -math.inf
-            self._sensor_pub, self._sensor_msg = self._make_sensor_publisher()
-            self._reset_srv = self.create_service(Reset, "reset", self._on_reset, callback_group=hot)
-            if self.mode == "lockstep":
-                self._cmd_sub = self.create_subscription(CommandBatch, "command", self._on_command, qos.COMMAND,
-                                                         callback_group=hot)
-                self._timer = None
-            else:
-                self._cmd_sub = self.create_subscription(Float64MultiArray, "command", self._on_freerun_command,
-                                                         qos.FREERUN_COMMAND)
-                self._timer = self.create_timer(sys_.dt / p["realtime_factor"], self._tick)
-            self._sensor_period = (1.0 / p["joint_states_rate"]) if p["joint_states_rate"] > 0 else math.inf
-            self._sensor_next = 0.0
-            self._out = StateBatch()
-            self._out.header.frame_id = p["frame_id"]
-            # a new instance id per process: a client sees that the simulator was restarted (and its
-            # episode lost) as soon as the new instance's latched description reaches it
-            self.instance = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
-            self._desc_pub.publish(String(data=json.dumps({**describe(sys_, self.mode, p["batch_size"]),
-                                                           "instance": self.instance})))
-            self._publish_diagnostics()
-            # steady diagnostics (a reset or a rejection also publishes at once): never stale
-            self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
-            self.add_on_set_parameters_callback(self._on_set_parameters)
-            self._spin = None  # the executor thread of run()
-            self.get_logger().info(
-                f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
-                + (f", params {overrides}" if overrides else ""))
-
-        # ----------------------------------------------------------------- parameters
-
-        def _physical_parameters(self, system: str) -> dict:
-            """``params.<name>`` for each physical parameter of ``system``; unknown names are errors."""
-            from rcl_interfaces.msg import ParameterDescriptor
-
-            from ...core.systems import SYSTEMS
-
-            defaults = SYSTEMS[system].parameter_defaults
-            given = {}
-            overrides = getattr(self, "_parameter_overrides", {}) or {}
-            unknown = sorted(k[len("params."):] for k in overrides
-                             if k.startswith("params.") and k[len("params."):] not in defaults)
-            if unknown:
-                raise ParameterError(f"parameter 'params.{unknown[0]}': {system} has no parameter {unknown[0]!r}; "
-                                     f"known: {', '.join(defaults)}")
-            for name, default in defaults.items():
-                desc = ParameterDescriptor(description=f"{system} physical parameter {name} (default {default:g}); "
-                                                       f"{RUNTIME_NOTE}",
-                                           read_only=False, dynamic_typing=True)
-                value = self.declare_parameter(f"params.{name}", float(default), desc).value
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise ParameterError(f"parameter 'params.{name}': expected a number, got {value!r}")
-                if float(value) != float(default):
-                    given[name] = float(value)
-            return given
-
-        def _on_set_parameters(self, params):
-            """``ros2 param set`` of ``params.<name>``: validated by building the system with the
-            new values (a bad value is refused with the reason); applied at the next reset
-            (lock-step) or tick (free-run), when the description is published again."""
-            from rcl_interfaces.msg import SetParametersResult
-
-            physical = [prm for prm in params if prm.name.startswith("params.")]
-            if not physical:
-                return SetParametersResult(successful=True)
-            with self._lock:
-                pending = dict(self._overrides if self._pending is None else self._pending[0])
-            for prm in physical:
-                value = prm.value
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    return SetParametersResult(successful=False,
-                                               reason=f"parameter '{prm.name}': expected a number, got {value!r}")
-                pending[prm.name[len("params."):]] = float(value)
-            try:
-                system = make_system(self.system.name, params=pending, **_system_kwargs(self.p))
-            except ValueError as exc:
-                return SetParametersResult(successful=False, reason=f"parameter '{physical[0].name}': {exc}")
-            with self._lock:
-                self._pending = (pending, system)
-            when = "at the next reset" if self.mode == "lockstep" else "at the next tick"
-            self.get_logger().info(f"{', '.join(f'{prm.name} = {prm.value!r}' for prm in physical)}: applied {when}")
+        physical = [prm for prm in params if prm.name.startswith("params.")]
+        if not physical:
             return SetParametersResult(successful=True)
+        with self._lock:
+            pending = dict(self._overrides if self._pending is None else self._pending[0])
+        for prm in physical:
+            value = prm.value
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return SetParametersResult(successful=False,
+                                           reason=f"parameter '{prm.name}': expected a number, got {value!r}")
+            pending[prm.name[len("params."):]] = float(value)
+        try:
+            system = make_system(self.system.name, params=pending, **_system_kwargs(self.p))
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=f"parameter '{physical[0].name}': {exc}")
+        with self._lock:
+            self._pending = (pending, system)
+        when = "at the next reset" if self.mode == "lockstep" else "at the next tick"
+        self.get_logger().info(f"{', '.join(f'{prm.name} = {prm.value!r}' for prm in physical)}: applied {when}")
+        return SetParametersResult(successful=True)
 
-        def _apply_pending(self) -> None:
-            """Switch to the system of the last accepted parameter change (under ``self._lock``)."""
-            if self._pending is None:
-                return
-            self._overrides, self.system = self._pending
-            self._pending = None
-            self._desc_pub.publish(String(data=json.dumps({**describe(self.system, self.mode, self.p["batch_size"]),
-                                                           "instance": self.instance})))
-            self.get_logger().info(f"physical parameters now {self.system.params}")
+    def _apply_pending(self) -> None:
+        """Switch to the system of the last accepted parameter change (under ``self._lock``)."""
+        if self._pending is None:
+            return
+        self._overrides, self.system = self._pending
+        self._pending = None
+        self._desc_pub.publish(String(data=json.dumps({**describe(self.system, self.mode, self.p["batch_size"]),
+                                                       "instance": self.instance})))
+        self.get_logger().info(f"physical parameters now {self.system.params}")
 
-        # ----------------------------------------------------------------- outputs
+    # ----------------------------------------------------------------- outputs
 
-        def _make_sensor_publisher(self):
-            if self.system.name == "quadrotor":
-                from sensor_msgs.msg import Imu
+    def _make_sensor_publisher(self):
+        if self.system.name == "quadrotor":
+            from sensor_msgs.msg import Imu
 
-                msg = Imu()
-                msg.linear_acceleration_covariance[0] = -1.0  # not provided
-                msg.header.frame_id = self.p["frame_id"]
-                return self.create_publisher(Imu, "imu", qos.SENSOR), msg
-            from sensor_msgs.msg import JointState
-
-            msg = JointState()
+            msg = Imu()
+            msg.linear_acceleration_covariance[0] = -1.0  # not provided
             msg.header.frame_id = self.p["frame_id"]
-            names = list(self.system.state_names)
-            self._joint_pos = [i for i, n in enumerate(names) if not n.endswith("_dot")]
-            self._joint_vel = [names.index(names[i] + "_dot") if names[i] + "_dot" in names else -1
-                               for i in self._joint_pos]
-            msg.name = [names[i] for i in self._joint_pos]
-            return self.create_publisher(JointState, "joint_states", qos.SENSOR), msg
+            return self.create_publisher(Imu, "imu", qos.SENSOR), msg
+        from sensor_msgs.msg import JointState
 
-        def _publish_sensor(self, force: bool = False) -> None:
-            now = time.monotonic()
-            if not force and now < self._sensor_next:
-                return
-            self._sensor_next = now + self._sensor_period
-            s = self._states[0]
-            msg = self._sensor_msg
-            msg.header.stamp = self.get_clock().now().to_msg()
-            if self.system.name == "quadrotor":
-                x, y, z, w = _quaternion(float(s[0]), float(s[1]), float(s[2]))
-                msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = x, y, z, w
-                msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = body_rates(
-                    float(s[0]), float(s[1]), float(s[3]), float(s[4]), float(s[5]))
-            else:
-                msg.position = [float(s[i]) for i in self._joint_pos]
-                msg.velocity = [float(s[j]) if j >= 0 else 0.0 for j in self._joint_vel]
-                a = self._last_actions[0] if len(self._last_actions) else np.zeros(self._k)
-                msg.effort = [float(a[0]) if i == 0 else 0.0 for i in range(len(self._joint_pos))]
-            self._sensor_pub.publish(msg)
+        msg = JointState()
+        msg.header.frame_id = self.p["frame_id"]
+        names = list(self.system.state_names)
+        self._joint_pos = [i for i, n in enumerate(names) if not n.endswith("_dot")]
+        self._joint_vel = [names.index(names[i] + "_dot") if names[i] + "_dot" in names else -1
+                           for i in self._joint_pos]
+        msg.name = [names[i] for i in self._joint_pos]
+        return self.create_publisher(JointState, "joint_states", qos.SENSOR), msg
 
-        def _publish_state(self) -> None:
-            out = states_to_msg(self._states, episode_id=self._episode, step=self._step, state_names=self._names,
-                                stamp=self.get_clock().now().to_msg(), frame_id=self.p["frame_id"], msg=self._out)
-            self._state_pub.publish(out)
-            self._last_state_msg = out
+    def _publish_sensor(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now < self._sensor_next:
+            return
+        self._sensor_next = now + self._sensor_period
+        s = self._states[0]
+        msg = self._sensor_msg
+        msg.header.stamp = self.get_clock().now().to_msg()
+        if self.system.name == "quadrotor":
+            x, y, z, w = _quaternion(float(s[0]), float(s[1]), float(s[2]))
+            msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = x, y, z, w
+            msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = body_rates(
+                float(s[0]), float(s[1]), float(s[3]), float(s[4]), float(s[5]))
+        else:
+            msg.position = [float(s[i]) for i in self._joint_pos]
+            msg.velocity = [float(s[j]) if j >= 0 else 0.0 for j in self._joint_vel]
+            a = self._last_actions[0] if len(self._last_actions) else np.zeros(self._k)
+            msg.effort = [float(a[0]) if i == 0 else 0.0 for i in range(len(self._joint_pos))]
+        self._sensor_pub.publish(msg)
 
-        def diagnostics(self) -> dict:
-            return {
-                "node": self.get_fully_qualified_name(),
-                "system": self.system.name,
-                "mode": self.mode,
-                "episode_id": int(self._episode),
-                "step": int(self._step),
-                "n": int(self._states.shape[0]),
-                **self.counters,
-                "last_error": self._last_error,
-            }
+    def _publish_state(self) -> None:
+        out = states_to_msg(self._states, episode_id=self._episode, step=self._step, state_names=self._names,
+                            stamp=self.get_clock().now().to_msg(), frame_id=self.p["frame_id"], msg=self._out)
+        self._state_pub.publish(out)
+        self._last_state_msg = out
 
-        def _publish_diagnostics(self) -> None:
-            """The ``diagnostics`` JSON and one DiagnosticStatus on ``/diagnostics`` (level WARN
-            for 5 s after a rejection, else OK; every counter as a KeyValue)."""
-            from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    def diagnostics(self) -> dict:
+        return {
+            "node": self.get_fully_qualified_name(),
+            "system": self.system.name,
+            "mode": self.mode,
+            "episode_id": int(self._episode),
+            "step": int(self._step),
+            "n": int(self._states.shape[0]),
+            **self.counters,
+            "last_error": self._last_error,
+        }
 
-            with self._diag_lock:
-                d = self.diagnostics()
-                self._diag_pub.publish(String(data=json.dumps(d)))
-                st = DiagnosticStatus()
-                st.name = f"maxdt_ros simulator: {d['node']}"
-                st.hardware_id = self.system.name
-                recent = time.monotonic() - self._last_reject_time < 5.0
-                st.level = DiagnosticStatus.WARN if recent else DiagnosticStatus.OK
-                st.message = (self._last_error if recent else
-                              f"{d['mode']}, episode {d['episode_id']} step {d['step']}, n {d['n']}")
-                st.values = [KeyValue(key=k, value=str(v)) for k, v in d.items() if k != "node"]
-                arr = DiagnosticArray()
-                arr.header.stamp = self.get_clock().now().to_msg()
-                arr.status = [st]
-                self._diag_array_pub.publish(arr)
+    def _publish_diagnostics(self) -> None:
+        """The ``diagnostics`` JSON and one DiagnosticStatus on ``/diagnostics`` (level WARN
+        for 5 s after a rejection, else OK; every counter as a KeyValue)."""
+        with self._diag_lock:
+            d = self.diagnostics()
+            self._diag_pub.publish(String(data=json.dumps(d)))
+            st = DiagnosticStatus()
+            st.name = f"maxdt_ros simulator: {d['node']}"
+            st.hardware_id = self.system.name
+            recent = time.monotonic() - self._last_reject_time < 5.0
+            st.level = DiagnosticStatus.WARN if recent else DiagnosticStatus.OK
+            st.message = (self._last_error if recent else
+                          f"{d['mode']}, episode {d['episode_id']} step {d['step']}, n {d['n']}")
+            st.values = [KeyValue(key=k, value=str(v)) for k, v in d.items() if k != "node"]
+            arr = DiagnosticArray()
+            arr.header.stamp = self.get_clock().now().to_msg()
+            arr.status = [st]
+            self._diag_array_pub.publish(arr)
 
-        def _reject(self, what: str, reason: str) -> None:
-            self._last_reject_time = time.monotonic()
-            self.counters["rejected_commands" if what == "command" else "rejected_resets"] += 1
-            self._last_error = f"{what} rejected: {reason}"
-            self.get_logger().error(f"{self._last_error} (rejected so far: {self.counters['rejected_commands']} "
-                                    f"commands, {self.counters['rejected_resets']} resets)")
-            self._publish_diagnostics()
+    def _reject(self, what: str, reason: str) -> None:
+        self._last_reject_time = time.monotonic()
+        self.counters["rejected_commands" if what == "command" else "rejected_resets"] += 1
+        self._last_error = f"{what} rejected: {reason}"
+        self.get_logger().error(f"{self._last_error} (rejected so far: {self.counters['rejected_commands']} "
+                                f"commands, {self.counters['rejected_resets']} resets)")
+        self._publish_diagnostics()
 
-        # ----------------------------------------------------------------- reset
+    # ----------------------------------------------------------------- reset
 
-        def _on_reset(self, request, response):
-            with self._lock:
-                self._apply_pending()
-                try:
-                    states = request_to_states(request, self._m)
-                    states = self.system.check_states(states)
-                except (ConversionError, ValueError) as exc:
-                    self._reject("reset", str(exc))
-                    response.success = False
-                    response.message = f"{self.get_fully_qualified_name()}: {exc}"
-                    return response
-                self._states = states
-                self._episode = int(request.episode_id)
-                self._step = 0
-                self._has_episode = True
-                self._last_cmd = None
-                self._last_actions = np.zeros((states.shape[0], self._k))
-                self.counters["resets"] += 1
-                self._publish_state()
-                self._publish_diagnostics()  # on change: the new episode and n at once
-                response.success = True
-                response.message = ""
-                response.state = self._last_state_msg
-                return response
-
-        # ----------------------------------------------------------------- lock-step
-
-        def _on_command(self, msg) -> None:
-            if not self._has_episode:
-                return self._reject("command", "no episode yet: call the reset service first")
-            n = self._states.shape[0]
-            if msg.episode_id != self._episode or msg.step != self._step:
-                last = self._last_cmd
-                if (last is not None and msg.episode_id == last.episode_id and msg.step == last.step
-                        and msg.actions == last.actions):
-                    self.counters["retransmits"] += 1
-                    self._state_pub.publish(self._last_state_msg)
-                    return None
-                if msg.episode_id != self._episode:
-                    return self._reject("command", f"episode_id {msg.episode_id}, current episode {self._episode}")
-                kind = "stale" if msg.step < self._step else "future"
-                return self._reject("command", f"{kind} step {msg.step}, current step {self._step} "
-                                               f"(episode {self._episode})")
-            if msg.n != n:
-                return self._reject("command", f"batch n = {msg.n}, the simulator has {n} environments")
-            if msg.k != self._k:
-                return self._reject("command", f"k = {msg.k} actions per environment, {self.system.name} takes "
-                                               f"{self._k}")
-            if len(msg.actions) != n * self._k:
-                return self._reject("command", f"{len(msg.actions)} action values, expected n*k = {n * self._k}")
-            a = np.frombuffer(msg.actions, dtype=np.float64).reshape(n, self._k)
-            if not np.isfinite(a).all():
-                bad = np.argwhere(~np.isfinite(a))[0]
-                return self._reject("command", f"non-finite action {float(a[tuple(bad)])!r} at env {bad[0]}, "
-                                               f"action {bad[1]}")
+    def _on_reset(self, request, response):
+        with self._lock:
+            self._apply_pending()
             try:
-                states = self.system.step(self._states, a)
-            except ValueError as exc:
-                return self._reject("command", str(exc))
+                states = request_to_states(request, self._m)
+                states = self.system.check_states(states)
+            except (ConversionError, ValueError) as exc:
+                self._reject("reset", str(exc))
+                response.success = False
+                response.message = f"{self.get_fully_qualified_name()}: {exc}"
+                return response
             self._states = states
+            self._episode = int(request.episode_id)
+            self._step = 0
+            self._has_episode = True
+            self._last_cmd = None
+            self._last_actions = np.zeros((states.shape[0], self._k))
+            self.counters["resets"] += 1
+            self._publish_state()
+            self._publish_diagnostics()  # on change: the new episode and n at once
+            response.success = True
+            response.message = ""
+            response.state = self._last_state_msg
+            return response
+
+    # ----------------------------------------------------------------- lock-step
+
+    def _on_command(self, msg) -> None:
+        if not self._has_episode:
+            return self._reject("command", "no episode yet: call the reset service first")
+        n = self._states.shape[0]
+        if msg.episode_id != self._episode or msg.step != self._step:
+            last = self._last_cmd
+            if (last is not None and msg.episode_id == last.episode_id and msg.step == last.step
+                    and msg.actions == last.actions):
+                self.counters["retransmits"] += 1
+                self._state_pub.publish(self._last_state_msg)
+                return None
+            if msg.episode_id != self._episode:
+                return self._reject("command", f"episode_id {msg.episode_id}, current episode {self._episode}")
+            kind = "stale" if msg.step < self._step else "future"
+            return self._reject("command", f"{kind} step {msg.step}, current step {self._step} "
+                                           f"(episode {self._episode})")
+        if msg.n != n:
+            return self._reject("command", f"batch n = {msg.n}, the simulator has {n} environments")
+        if msg.k != self._k:
+            return self._reject("command", f"k = {msg.k} actions per environment, {self.system.name} takes "
+                                           f"{self._k}")
+        if len(msg.actions) != n * self._k:
+            return self._reject("command", f"{len(msg.actions)} action values, expected n*k = {n * self._k}")
+        a = np.frombuffer(msg.actions, dtype=np.float64).reshape(n, self._k)
+        if not np.isfinite(a).all():
+            bad = np.argwhere(~np.isfinite(a))[0]
+            return self._reject("command", f"non-finite action {float(a[tuple(bad)])!r} at env {bad[0]}, "
+                                           f"action {bad[1]}")
+        try:
+            states = self.system.step(self._states, a)
+        except ValueError as exc:
+            return self._reject("command", str(exc))
+        self._states = states
+        self._step += 1
+        self._last_cmd = msg
+        self._last_actions = a
+        self.counters["steps"] += 1
+        self._publish_state()
+        if self._sensor_period != math.inf:
+            self._publish_sensor()
+        return None
+
+    def _hot_loop(self) -> None:
+        waiter = Waiter(self.context, subscriptions=[self._cmd_sub], services=[self._reset_srv])
+        cmd_h, srv_h = self._cmd_sub.handle, self._reset_srv.handle
+        Req = self._reset_srv.srv_type.Request
+        try:
+            ok = self.context.ok
+            while True:
+                waiter.wait_once(0.25)
+                if not ok():
+                    raise ExternalShutdownException()
+                while True:
+                    taken = cmd_h.take_message(CommandBatch, False)
+                    if taken is None:
+                        break
+                    self._on_command(taken[0])
+                while True:
+                    req_hdr = srv_h.service_take_request(Req)
+                    if req_hdr is None or req_hdr[0] is None:
+                        break
+                    request, header = req_hdr
+                    response = self._on_reset(request, Reset.Response())
+                    self._reset_srv.send_response(response, header)
+        except ExternalShutdownException:
+            raise
+        except Exception:
+            # SIGINT shuts the context down under a wait or a take (rcl then raises RCLError):
+            # that is the shutdown, not a failure of the node
+            if not ok():
+                raise ExternalShutdownException() from None
+            raise
+        finally:
+            waiter.destroy()
+
+    # ----------------------------------------------------------------- free-run
+
+    def _on_freerun_command(self, msg) -> None:
+        n = self._states.shape[0]
+        values = np.asarray(msg.data, dtype=np.float64)
+        if values.size == self._k:
+            a = np.broadcast_to(values, (n, self._k)).copy()
+        elif values.size == n * self._k:
+            a = values.reshape(n, self._k)
+        else:
+            return self._reject("command", f"{values.size} values, expected k = {self._k} (all environments) "
+                                           f"or n*k = {n * self._k}")
+        if not np.isfinite(a).all():
+            return self._reject("command", "non-finite value in Float64MultiArray command")
+        self._last_actions = a
+        return None
+
+    def _tick(self) -> None:
+        with self._lock:
+            self._apply_pending()
+            if self._last_actions.shape[0] != self._states.shape[0]:
+                self._last_actions = np.zeros((self._states.shape[0], self._k))
+            try:
+                self._states = self.system.step(self._states, self._last_actions)
+            except ValueError as exc:
+                self._last_error = f"step failed: {exc}"
+                self.get_logger().error(self._last_error, throttle_duration_sec=1.0)
+                return
+            if self._angles:
+                self._states[:, self._angles] = wrap_angles(self._states[:, self._angles])
             self._step += 1
-            self._last_cmd = msg
-            self._last_actions = a
             self.counters["steps"] += 1
             self._publish_state()
-            if self._sensor_period != math.inf:
-                self._publish_sensor()
-            return None
+            self._publish_sensor(force=True)
 
-        def _hot_loop(self) -> None:
-            waiter = Waiter(self.context, subscriptions=[self._cmd_sub], services=[self._reset_srv])
-            cmd_h, srv_h = self._cmd_sub.handle, self._reset_srv.handle
-            Req = self._reset_srv.srv_type.Request
-            try:
-                ok = self.context.ok
-                while True:
-                    waiter.wait_once(0.25)
-                    if not ok():
-                        raise ExternalShutdownException()
-                    while True:
-                        taken = cmd_h.take_message(CommandBatch, False)
-                        if taken is None:
-                            break
-                        self._on_command(taken[0])
-                    while True:
-                        req_hdr = srv_h.service_take_request(Req)
-                        if req_hdr is None or req_hdr[0] is None:
-                            break
-                        request, header = req_hdr
-                        response = self._on_reset(request, Reset.Response())
-                        self._reset_srv.send_response(response, header)
-            except ExternalShutdownException:
-                raise
-            except Exception:
-                # SIGINT shuts the context down under a wait or a take (rcl then raises RCLError):
-                # that is the shutdown, not a failure of the node
-                if not ok():
-                    raise ExternalShutdownException() from None
-                raise
-            finally:
-                waiter.destroy()
+    # ----------------------------------------------------------------- run
 
-        # ----------------------------------------------------------------- free-run
-
-        def _on_freerun_command(self, msg) -> None:
-            n = self._states.shape[0]
-            values = np.asarray(msg.data, dtype=np.float64)
-            if values.size == self._k:
-                a = np.broadcast_to(values, (n, self._k)).copy()
-            elif values.size == n * self._k:
-                a = values.reshape(n, self._k)
-            else:
-                return self._reject("command", f"{values.size} values, expected k = {self._k} (all environments) "
-                                               f"or n*k = {n * self._k}")
-            if not np.isfinite(a).all():
-                return self._reject("command", "non-finite value in Float64MultiArray command")
-            self._last_actions = a
-            return None
-
-        def _tick(self) -> None:
-            with self._lock:
-                self._apply_pending()
-                if self._last_actions.shape[0] != self._states.shape[0]:
-                    self._last_actions = np.zeros((self._states.shape[0], self._k))
-                try:
-                    self._states = self.system.step(self._states, self._last_actions)
-                except ValueError as exc:
-                    self._last_error = f"step failed: {exc}"
-                    self.get_logger().error(self._last_error, throttle_duration_sec=1.0)
-                    return
-                if self._angles:
-                    self._states[:, self._angles] = wrap_angles(self._states[:, self._angles])
-                self._step += 1
-                self.counters["steps"] += 1
-                self._publish_state()
-                self._publish_sensor(force=True)
-
-        # ----------------------------------------------------------------- run
-
-        def run(self) -> int:
-            import rclpy
-
-            if self.mode == "freerun":
-                rclpy.spin(self)
-                return 0
-            self._spin = BackgroundSpin(self)
-            self._hot_loop()
+    def run(self) -> int:
+        if self.mode == "freerun":
+            rclpy.spin(self)
             return 0
+        self._spin = BackgroundSpin(self)
+        self._hot_loop()
+        return 0
 
-        def close(self) -> None:
-            if self._spin is not None:
-                self._spin.stop()
-                self._spin = None
-
-    return SimulatorNode
-
-
-SimulatorNode = lazy_node(_make_node_class, "Build the simulator node (the class is created on first use).")
+    def close(self) -> None:
+        if self._spin is not None:
+            self._spin.stop()
+            self._spin = None
 
 
 def main(args=None) -> int:
-    from . import run_node
-
     return run_node(SimulatorNode, args, prog="simulator",
                     help_text=lambda: help_text("simulator", SUMMARY, PARAMETERS, EXTRA_HELP))
 

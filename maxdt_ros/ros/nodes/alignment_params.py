@@ -1,0 +1,45 @@
+"""The alignment node's name, summary and parameter table (no rclpy: read by `--help`, tests and tools)."""
+
+from __future__ import annotations
+
+from ..params import Param, nonnegative, one_of, positive
+
+NODE_NAME = "alignment"
+SUMMARY = ("Aggregate source and target trajectories and publish the inter-state mapping chi_S learned by the "
+           "core's unsupervised manifold alignment (latched).")
+
+PARAMETERS = [
+    Param("source_topic", "/source/trajectories", "str", "TrajectoryBatch topic of the source traces"),
+    Param("target_topic", "/target/trajectories", "str", "TrajectoryBatch topic of the target traces"),
+    Param("output_topic", "/alignment/chi_s", "str", "InterStateMapping topic (latched)"),
+    Param("n_source", 20, "int", "n_S: source traces to aggregate before aligning", lambda v: None if v >= 1
+          else "must be >= 1"),
+    Param("n_target", 10, "int", "n_T: target traces to aggregate before aligning", lambda v: None if v >= 1
+          else "must be >= 1"),
+    Param("source_bag", "", "str", "read the source traces from this bag (or run folder) instead of source_topic"),
+    Param("target_bag", "", "str", "read the target traces from this bag (or run folder) instead of target_topic"),
+    Param("source_bag_role", "source_optimal", "str", "role of the source traces in source_bag; empty: any"),
+    Param("target_bag_role", "target_random", "str", "role of the target traces in target_bag; empty: any"),
+    Param("source_bag_topic", "", "str", "TrajectoryBatch topic in source_bag; empty: every trajectory topic"),
+    Param("target_bag_topic", "", "str", "TrajectoryBatch topic in target_bag; empty: every trajectory topic"),
+    Param("source_system", "", "str", "source system name; empty: taken from the trajectories"),
+    Param("target_system", "", "str", "target system name; empty: taken from the trajectories"),
+    Param("k", 4, "int", "neighbours of the local geometry (see core.uma.align)", lambda v: None if 1 <= v <= 8
+          else "must be in [1, 8]"),
+    Param("mu", 1.0, "float", "weight of the cross-domain term", positive),
+    Param("d", 0, "int", "latent dimension; 0 = min(m_S, m_T)", lambda v: None if v >= 0 else "must be >= 0"),
+    Param("graph", "heat", "str", "within-domain graphs", one_of("heat", "geometry")),
+    Param("top_q", 0, "int", "keep the q strongest cross matches per source point; 0 = dense W",
+          lambda v: None if v >= 0 else "must be >= 0"),
+    Param("scale", 1.0, "float", "distance scale of W", positive),
+    Param("constraint", "joint", "str", "D of Eq. 6", one_of("within", "joint")),
+    Param("center", False, "bool", "centre each domain's points first (affine chi_S)"),
+    Param("stride", 1, "int", "keep every stride-th state of each trace", lambda v: None if v >= 1
+          else "must be >= 1"),
+    Param("aligner", "uma", "str", "aligner of core.align (uma, dynamics, gw, anchored)"),
+    Param("aligner_params", "", "str", "the aligner's parameters as a JSON/YAML mapping string; empty: defaults"),
+    Param("mapping_file", "", "str", "publish this InterStateMapping .npz instead of aligning"),
+    Param("max_wait", 0.0, "float", "seconds to wait for enough traces before failing; 0 = forever", nonnegative),
+    Param("exit_after", 0, "int", "exit (code 0) after publishing this many mappings; 0 = keep running",
+          lambda v: None if v >= 0 else "must be >= 0"),
+]

@@ -1,0 +1,44 @@
+"""The simulator node's name, summary and parameter table (no rclpy: read by `--help`, tests and tools)."""
+
+from __future__ import annotations
+
+import math
+
+from ..params import Param, nonnegative, one_of, positive
+
+NODE_NAME = "simulator"
+SUMMARY = ("Simulate one of the systems (mass_spring_damper, cart_pole, three_link_cart_pole, quadrotor) for a "
+           "batch of environments; lock-step (one dt per command) or free-run (timer at 1/dt).")
+
+PARAMETERS = [
+    Param("system", "cart_pole", "str", "registered system name (maxdt systems lists them)"),
+    Param("mode", "lockstep", "str", "lockstep: one dt per CommandBatch; freerun: a timer at 1/dt holds the "
+          "last Float64MultiArray command", one_of("lockstep", "freerun")),
+    Param("batch_size", 1, "int", "environments simulated before the first reset (and in free-run); a reset "
+          "sets the batch to its n", lambda v: None if v >= 1 else "must be >= 1"),
+    Param("dt", 0.0, "float", "integration step in seconds; 0 = the system's default", nonnegative),
+    Param("substeps", 0, "int", "RK4 sub-steps per control step; 0 = the system's default",
+          lambda v: None if v >= 0 else "must be >= 0"),
+    Param("action_limit", None, "float_list", "per-action saturation limits; unset = the system's default "
+          "(declared with that value, so `ros2 param dump` shows and reloads it)"),
+    Param("start_spread", None, "float_list", "free-run start states are drawn from goal +- start_spread; "
+          "unset = the system's default (declared with that value)"),
+    Param("seed", 0, "int", "seed of the free-run start states only (the dynamics are deterministic)"),
+    Param("realtime_factor", 1.0, "float", "free-run: simulated seconds per wall second (timer period dt / "
+          "factor)", lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
+    Param("joint_states_rate", 50.0, "float", "lock-step: at most this many joint_states/imu messages per "
+          "second (0: none); free-run publishes one per tick", nonnegative),
+    Param("frame_id", "", "str", "header.frame_id of the published messages"),
+    Param("diagnostics_rate", 1.0, "float", "diagnostics (JSON) and /diagnostics (DiagnosticArray) are published "
+          "this often, and at once on a reset or a rejection", positive),
+]
+
+#: how the physical parameters' descriptions end (``ros2 param describe``)
+RUNTIME_NOTE = ("changeable at run time (ros2 param set): validated, a bad value is refused with the reason; "
+                "applied at the next reset (lock-step) or tick (free-run)")
+
+#: parameters whose unset default is the system's own value (declared once the system is known)
+SYSTEM_DEFAULTS = {"action_limit": "default_action_limit", "start_spread": "default_start_spread"}
+
+EXTRA_HELP = ("physical parameters: params.<name> (e.g. -p params.pole_mass:=0.2, or a `params:` mapping in a "
+              "--params-file); `maxdt systems` lists each system's parameters.")
