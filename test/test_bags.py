@@ -1,5 +1,5 @@
 """Bags without ROS: the crash-safe rosbag2 writer, reading traces back, `maxdt align` and
-`maxdt bag info`, and the clear errors on bad bags (maxdt_ros.bags, maxdt_ros.bag_cli)."""
+`maxdt bag info`, and the clear errors on bad bags (maxdt_ros.bags, maxdt_ros.cli.align, maxdt_ros.cli.bag)."""
 
 from __future__ import annotations
 
@@ -83,7 +83,7 @@ def test_typestore_hashes_match_the_built_interfaces():
 
 
 def test_typestore_falls_back_to_the_repository_msg_defs(monkeypatch):
-    monkeypatch.setattr(bags, "_prefixes", lambda: [])
+    monkeypatch.setattr(bags.typestore, "_prefixes", lambda: [])
     assert bags.interface_msg_dirs() == [REPO / "msg_defs" / "msg"]
     store = bags.make_typestore(["sensor_msgs/msg/JointState"])
     for f in (REPO / "msg_defs" / "msg").glob("*.msg"):

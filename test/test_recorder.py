@@ -21,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 from std_msgs.msg import String  # noqa: E402
 
 from maxdt_ros import bags  # noqa: E402
-from maxdt_ros.bag_cli import align_from_bags  # noqa: E402
+from maxdt_ros.bags import align_from_bags  # noqa: E402
 from maxdt_ros.core.env import InProcessEnv  # noqa: E402
 from maxdt_ros.core.policy import LinearGaussianPolicy  # noqa: E402
 from maxdt_ros.core.systems import make_system  # noqa: E402

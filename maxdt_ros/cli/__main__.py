@@ -1,0 +1,7 @@
+"""``python -m maxdt_ros.cli``: the ``maxdt`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

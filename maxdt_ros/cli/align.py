@@ -1,0 +1,110 @@
+"""``maxdt align``: learn the inter-state mapping χ_S offline from recorded trajectory bags.
+
+Importing this module loads nothing beyond the standard library: rosbags, numpy and the core are
+imported when the command runs, so the rest of the CLI works without rosbags installed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .bag import need_rosbags
+
+
+def _transfer_config(args):
+    """TransferConfig from --config's transfer section and the flags; also fills --n-source /
+    --n-target from the section's n_source / n_target (as the alignment node uses them) unless given."""
+    from ..core.config import from_dict, load_yaml
+    from ..core.transfer import TransferConfig
+
+    data: dict = {}
+    if args.config:
+        doc = load_yaml(args.config)
+        if "transfer" not in doc and "scenario" in doc:
+            raise ValueError(f"{args.config}: a graph experiment file; pass its scenario's file "
+                             f"(config/experiments/{doc['scenario']}.yaml) to --config")
+        data = dict(doc.get("transfer", doc) or {})
+        # only the alignment's settings matter here; the rest of the section is validated anyway
+        for side in ("source", "target"):
+            if getattr(args, f"n_{side}") is None and f"n_{side}" in data:
+                setattr(args, f"n_{side}", int(data[f"n_{side}"]))
+    for key in ("k", "mu", "d", "graph", "top_q", "scale", "constraint", "stride"):
+        v = getattr(args, key)
+        if v is not None:
+            data[key] = v
+    if args.center is not None:
+        data["center"] = args.center
+    if args.aligner or args.aligner_params:
+        spec = data.get("aligner") or {"name": "uma"}
+        spec = {"name": spec} if isinstance(spec, str) else dict(spec)
+        if args.aligner and args.aligner != spec.get("name"):
+            spec = {"name": args.aligner}  # another aligner: the file's parameters were for its own
+        if args.aligner_params:
+            import yaml  # YAML is a superset of JSON
+
+            extra = yaml.safe_load(args.aligner_params)
+            if not isinstance(extra, dict) or "name" in extra:
+                raise ValueError(f"--aligner-params {args.aligner_params!r}: expected a mapping of parameters "
+                                 f"(the name goes in --aligner)")
+            spec.update(extra)
+        data["aligner"] = spec
+    return from_dict(TransferConfig, data, "transfer") if data else TransferConfig()
+
+
+def run(args) -> int:
+    need_rosbags()
+    from ..bags.align import align_from_bags
+
+    cfg = _transfer_config(args)
+    mapping, src, tgt = align_from_bags(
+        args.source_bag, args.target_bag, cfg, source_role=args.source_role, target_role=args.target_role,
+        source_domain=args.source_domain, target_domain=args.target_domain, source_topic=args.source_topic,
+        target_topic=args.target_topic, n_source=args.n_source, n_target=args.n_target,
+        source_system=args.source_system, target_system=args.target_system)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    mapping.save(out)
+    meta = mapping.metadata
+    score = float(meta.get("procrustes", float("nan")))
+    print(f"mapping {src.system} ({src.n} traces, {src.role or 'any role'}) -> {tgt.system} ({tgt.n} traces, "
+          f"{tgt.role or 'any role'}): aligner {meta.get('aligner')}, d = {meta.get('d')}; "
+          f"Procrustes score {score:.6g}; written to {out}")
+    print(json.dumps({"mapping": str(out), "procrustes": score, "source_bag": src.path, "target_bag": tgt.path,
+                      "source_system": src.system, "target_system": tgt.system, "source_traces": src.n,
+                      "target_traces": tgt.n, "aligner": meta.get("aligner"),
+                      "aligner_params": meta.get("aligner_params"), "k": cfg.k, "mu": cfg.mu, "d": meta.get("d"),
+                      "chi_s": mapping.chi_s.tolist()}))
+    return 0
+
+
+def register(sub) -> None:
+    s = sub.add_parser("align", help="learn the inter-state mapping χ_S offline from recorded trajectory bags",
+                       description="Phase I of MAXDT-PG from rosbag2 bags: read the TrajectoryBatch messages of "
+                       "the source and target bags (the same bag twice works, with --*-role/--*-domain to split "
+                       "it), align them with the core's UMA and write the mapping (.npz) and its Procrustes score.")
+    s.add_argument("--source-bag", required=True, help="bag folder with the source (optimal) trajectories")
+    s.add_argument("--target-bag", required=True, help="bag folder with the target (random) trajectories")
+    s.add_argument("--out", required=True, help="where to write the mapping (.npz)")
+    s.add_argument("--config", help="an experiment file (config/experiments/): its transfer section sets k, mu, d, "
+                   "..., and n_source / n_target cap the traces used, as in the alignment node (flags override)")
+    for side in ("source", "target"):
+        s.add_argument(f"--{side}-role", help=f"only {side} batches with this role (e.g. source_optimal)")
+        s.add_argument(f"--{side}-domain", help=f"only {side} batches with this domain field")
+        s.add_argument(f"--{side}-topic", help=f"only this {side} topic (default: every TrajectoryBatch topic)")
+        s.add_argument(f"--n-{side}", type=int, help=f"use the first N {side} traces (default: all selected)")
+        s.add_argument(f"--{side}-system", help=f"the {side} system, if the bag's messages do not name it")
+    s.add_argument("--aligner", help="aligner of core.align: uma (the paper's, default), dynamics, gw, anchored")
+    s.add_argument("--aligner-params", dest="aligner_params",
+                   help="the aligner's parameters as a JSON/YAML mapping, e.g. '{mode: feasible}'")
+    s.add_argument("--k", type=int, help="nearest neighbours of the local geometry (default 4)")
+    s.add_argument("--mu", type=float, help="weight of the cross-domain similarity (default 1)")
+    s.add_argument("--d", type=int, help="latent dimension (default: min(m_S, m_T))")
+    s.add_argument("--graph", help="within-domain graph (heat, ...)")
+    s.add_argument("--top-q", dest="top_q", type=int, help="keep the q strongest cross-domain similarities")
+    s.add_argument("--scale", type=float, help="heat-kernel scale")
+    s.add_argument("--constraint", choices=("joint", "within"), help="degree constraint of Eq. 6 (default joint)")
+    s.add_argument("--stride", type=int, help="use every stride-th state of each trace (default 1)")
+    s.add_argument("--center", dest="center", action="store_true", default=None, help="centre each domain (affine χ_S)")
+    s.add_argument("--no-center", dest="center", action="store_false", help="linear χ_S (the default)")
+    s.set_defaults(func=run)
