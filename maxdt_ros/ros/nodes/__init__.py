@@ -159,16 +159,7 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
 
     from ..params import ParameterError, refuse_sim_time, refuse_undeclared
 
-    try:
-        if deferred_signals:
-            from rclpy.signals import SignalHandlerOptions
-
-            rclpy.init(args=[prog] + argv, signal_handler_options=SignalHandlerOptions.NO)
-            _DEFERRED.install()
-        else:
-            rclpy.init(args=[prog] + argv)
-    except Exception as exc:  # noqa: BLE001 - rcl refuses the arguments (e.g. a malformed -p or params file)
-        print(f"{prog}: error: cannot start ROS with these arguments: {exc}", file=sys.stderr, flush=True)
+    if not _init_ros(prog, argv, deferred_signals):
         return EXIT_BAD_PARAMETER
     node = None
     rc = EXIT_OK
@@ -190,40 +181,73 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
         rc = EXIT_BAD_PARAMETER
     except Exception as exc:  # noqa: BLE001 - the node failed: say why, exit non-zero
         _ignore_further_interrupts()
-        if signal_received() is not None:
-            print(f"{prog}: interrupted ({signal_received()}, surfaced as {type(exc).__name__}): exiting",
-                  file=sys.stderr, flush=True)
-            rc = EXIT_OK
-        elif not rclpy.ok():
-            # SIGINT/SIGTERM shut the context down while the node was still being built (an
-            # executor or guard condition then fails to initialise): an interruption, not a failure
-            _quiet_unraisable()
-            when = "during start-up" if node is None else "while running"
-            print(f"{prog}: ROS shut down (SIGINT, SIGTERM or shutdown) {when} ({type(exc).__name__}): exiting",
-                  file=sys.stderr, flush=True)
-            rc = EXIT_OK
-        else:
-            print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-            # a traceback for the unexpected only (MAXDT_TRACEBACK=1: always; =0: never)
-            from ..ros_env import SimulatorError, SimulatorMismatch, SimulatorTimeout
-
-            expected = isinstance(exc, (SimulatorTimeout, SimulatorError, SimulatorMismatch, TimeoutError))
-            mode = os.environ.get("MAXDT_TRACEBACK", "")
-            if mode == "1" or (mode != "0" and not expected):
-                traceback.print_exc()
-            rc = EXIT_FAILED
+        rc = _failure(prog, exc, started=node is not None)
     finally:
         _ignore_further_interrupts()
-        if node is not None:
-            try:
-                close = getattr(node, "close", None)
-                if close is not None:
-                    close()
-                node.destroy_node()
-            except Exception:  # noqa: BLE001 - the context may already be gone
-                pass
-        try:
-            rclpy.try_shutdown()
-        except Exception:  # noqa: BLE001
-            pass
+        _destroy(node)
     return rc
+
+
+def _init_ros(prog: str, argv: list[str], deferred_signals: bool) -> bool:
+    """``rclpy.init`` with the node's arguments (and, deferred, without rclpy's signal handlers);
+    False (said on stderr) when rcl refuses the arguments."""
+    import rclpy
+
+    try:
+        if deferred_signals:
+            from rclpy.signals import SignalHandlerOptions
+
+            rclpy.init(args=[prog] + argv, signal_handler_options=SignalHandlerOptions.NO)
+            _DEFERRED.install()
+        else:
+            rclpy.init(args=[prog] + argv)
+    except Exception as exc:  # noqa: BLE001 - rcl refuses the arguments (e.g. a malformed -p or params file)
+        print(f"{prog}: error: cannot start ROS with these arguments: {exc}", file=sys.stderr, flush=True)
+        return False
+    return True
+
+
+def _failure(prog: str, exc: BaseException, *, started: bool) -> int:
+    """The exit code of a node that raised ``exc``: an interruption surfaced as another exception
+    exits 0; a real failure is said in one line (with a traceback for the unexpected) and exits 1."""
+    import rclpy
+
+    if signal_received() is not None:
+        print(f"{prog}: interrupted ({signal_received()}, surfaced as {type(exc).__name__}): exiting",
+              file=sys.stderr, flush=True)
+        return EXIT_OK
+    if not rclpy.ok():
+        # SIGINT/SIGTERM shut the context down while the node was still being built (an
+        # executor or guard condition then fails to initialise): an interruption, not a failure
+        _quiet_unraisable()
+        when = "while running" if started else "during start-up"
+        print(f"{prog}: ROS shut down (SIGINT, SIGTERM or shutdown) {when} ({type(exc).__name__}): exiting",
+              file=sys.stderr, flush=True)
+        return EXIT_OK
+    print(f"{prog}: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+    # a traceback for the unexpected only (MAXDT_TRACEBACK=1: always; =0: never)
+    from ..ros_env import SimulatorError, SimulatorMismatch, SimulatorTimeout
+
+    expected = isinstance(exc, (SimulatorTimeout, SimulatorError, SimulatorMismatch, TimeoutError))
+    mode = os.environ.get("MAXDT_TRACEBACK", "")
+    if mode == "1" or (mode != "0" and not expected):
+        traceback.print_exc()
+    return EXIT_FAILED
+
+
+def _destroy(node) -> None:
+    """Close and destroy the node (if built), then shut ROS down; the context may already be gone."""
+    import rclpy
+
+    if node is not None:
+        try:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 - the context may already be gone
+            pass
+    try:
+        rclpy.try_shutdown()
+    except Exception:  # noqa: BLE001
+        pass

@@ -131,24 +131,7 @@ def wrap_angles(x):
 class SimulatorNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        p = declare_and_read(self, PARAMETERS[:1])
-        if p["system"] not in system_names():
-            raise ParameterError(f"parameter 'system' = {p['system']!r}: unknown system; known: "
-                                 f"{', '.join(system_names())}")
-        cls = SYSTEMS[p["system"]]
-        # the system-dependent defaults are declared with the system's values (not unset), so a
-        # `ros2 param dump` holds numbers that load back with --params-file
-        specs = [dataclasses.replace(spec, default=[float(x) for x in getattr(cls, SYSTEM_DEFAULTS[spec.name])])
-                 if spec.name in SYSTEM_DEFAULTS else spec for spec in PARAMETERS[1:]]
-        p.update(declare_and_read(self, specs))
-        overrides = self._physical_parameters(p["system"])
-        try:
-            self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
-        except ValueError as exc:
-            m = re.search(r"parameter '(\w+)'", str(exc))
-            if m:
-                raise ParameterError(f"parameter 'params.{m.group(1)}': {exc}") from None
-            raise ParameterError(f"invalid system parameters: {exc}") from None
+        p, overrides = self._read_parameters()
         self.p = p
         self._overrides = overrides
         self._pending = None  # (overrides, system) of an accepted `param set`, applied at the next reset
@@ -170,23 +153,7 @@ class SimulatorNode(Node):
         self._last_error = ""
         self._lock = threading.Lock()
 
-        hot = ManualCallbackGroup() if self.mode == "lockstep" else None
-        self._state_pub = self.create_publisher(StateBatch, "state", qos.STATE)
-        self._desc_pub = self.create_publisher(String, "description", qos.LATCHED)
-        self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
-        self._diag_array_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._diag_lock = threading.Lock()
-        self._last_reject_time = -math.inf
-        self._sensor_pub, self._sensor_msg = self._make_sensor_publisher()
-        self._reset_srv = self.create_service(Reset, "reset", self._on_reset, callback_group=hot)
-        if self.mode == "lockstep":
-            self._cmd_sub = self.create_subscription(CommandBatch, "command", self._on_command, qos.COMMAND,
-                                                     callback_group=hot)
-            self._timer = None
-        else:
-            self._cmd_sub = self.create_subscription(Float64MultiArray, "command", self._on_freerun_command,
-                                                     qos.FREERUN_COMMAND)
-            self._timer = self.create_timer(sys_.dt / p["realtime_factor"], self._tick)
+        self._create_entities()
         self._sensor_period = (1.0 / p["joint_states_rate"]) if p["joint_states_rate"] > 0 else math.inf
         self._sensor_next = 0.0
         self._out = StateBatch()
@@ -204,6 +171,51 @@ class SimulatorNode(Node):
         self.get_logger().info(
             f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
             + (f", params {overrides}" if overrides else ""))
+
+    def _read_parameters(self) -> tuple[dict, dict]:
+        """Declare and read every parameter (the system-dependent defaults with the system's
+        values), build the system; (parameters, physical parameter overrides)."""
+        p = declare_and_read(self, PARAMETERS[:1])
+        if p["system"] not in system_names():
+            raise ParameterError(f"parameter 'system' = {p['system']!r}: unknown system; known: "
+                                 f"{', '.join(system_names())}")
+        cls = SYSTEMS[p["system"]]
+        # the system-dependent defaults are declared with the system's values (not unset), so a
+        # `ros2 param dump` holds numbers that load back with --params-file
+        specs = [dataclasses.replace(spec, default=[float(x) for x in getattr(cls, SYSTEM_DEFAULTS[spec.name])])
+                 if spec.name in SYSTEM_DEFAULTS else spec for spec in PARAMETERS[1:]]
+        p.update(declare_and_read(self, specs))
+        overrides = self._physical_parameters(p["system"])
+        try:
+            self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
+        except ValueError as exc:
+            m = re.search(r"parameter '(\w+)'", str(exc))
+            if m:
+                raise ParameterError(f"parameter 'params.{m.group(1)}': {exc}") from None
+            raise ParameterError(f"invalid system parameters: {exc}") from None
+        return p, overrides
+
+    def _create_entities(self) -> None:
+        """Publishers, the reset service and the command subscription (lock-step: on a manual
+        callback group, served by the wait-set loop; free-run: the executor) and the tick timer."""
+        p, sys_ = self.p, self.system
+        hot = ManualCallbackGroup() if self.mode == "lockstep" else None
+        self._state_pub = self.create_publisher(StateBatch, "state", qos.STATE)
+        self._desc_pub = self.create_publisher(String, "description", qos.LATCHED)
+        self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
+        self._diag_array_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_lock = threading.Lock()
+        self._last_reject_time = -math.inf
+        self._sensor_pub, self._sensor_msg = self._make_sensor_publisher()
+        self._reset_srv = self.create_service(Reset, "reset", self._on_reset, callback_group=hot)
+        if self.mode == "lockstep":
+            self._cmd_sub = self.create_subscription(CommandBatch, "command", self._on_command, qos.COMMAND,
+                                                     callback_group=hot)
+            self._timer = None
+        else:
+            self._cmd_sub = self.create_subscription(Float64MultiArray, "command", self._on_freerun_command,
+                                                     qos.FREERUN_COMMAND)
+            self._timer = self.create_timer(sys_.dt / p["realtime_factor"], self._tick)
 
     # ----------------------------------------------------------------- parameters
 
