@@ -75,13 +75,7 @@ def _check_k(k) -> int:
 
 
 def _check_scale(scale) -> float:
-    try:
-        value = float(scale)
-    except (TypeError, ValueError):
-        raise ValueError(f"scale must be a positive number, got {scale!r}") from None
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
-    return value
+    return _positive(scale, "scale")
 
 
 def _check_points(X, k: int, name: str) -> np.ndarray:

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..mapping import InterStateMapping
 
-__all__ = ["Traces", "AlignContext", "ALIGNERS", "register", "align", "aligner_names"]
+__all__ = ["Traces", "AlignContext", "ALIGNERS", "register", "align", "aligner_names", "with_defaults"]
 
 
 @dataclass
@@ -49,6 +49,14 @@ class AlignContext:
 
 AlignerFn = Callable[[Traces, Traces, dict, AlignContext], InterStateMapping]
 ALIGNERS: dict[str, AlignerFn] = {}
+
+
+def with_defaults(name: str, defaults: dict, params: dict) -> dict:
+    """``params`` over the aligner's ``defaults``; an unknown key is an error naming the known ones."""
+    unknown = sorted(set(params) - set(defaults))
+    if unknown:
+        raise ValueError(f"aligner {name}: unknown parameters {unknown}; known: {sorted(defaults)}")
+    return {**defaults, **params}
 
 
 def register(name: str):

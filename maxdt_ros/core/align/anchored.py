@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import AlignContext, Traces, register
+from . import AlignContext, Traces, register, with_defaults
 from ._linear import mapping_from_chi
 
 DEFAULTS = {"pairs": None, "prior": "dynamics", "dynamics": None, "weight": 1e6}
@@ -96,10 +96,7 @@ def anchor_equations(pairs, m_s: int, m_t: int, source_system=None, target_syste
 
 @register("anchored")
 def align_anchored(source: Traces, target: Traces, params: dict, context: AlignContext):
-    p = {**DEFAULTS, **params}
-    unknown = sorted(set(p) - set(DEFAULTS))
-    if unknown:
-        raise ValueError(f"aligner anchored: unknown parameters {unknown}; known: {sorted(DEFAULTS)}")
+    p = with_defaults("anchored", DEFAULTS, params)
     ss, ts = context.source_system, context.target_system
     m_s, m_t = source.states.shape[2], target.states.shape[2]
     A, b, pairs = anchor_equations(p["pairs"], m_s, m_t, ss, ts)

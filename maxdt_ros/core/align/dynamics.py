@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from . import AlignContext, Traces, register
+from . import AlignContext, Traces, register, with_defaults
 from ._linear import (LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std, state_std,
                       unvec)
 
@@ -124,10 +124,7 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
     Returns ``H`` (to minimise), ``B`` (the normalising form of ``lqr_ratio``, else None: ‖χ̃‖ = 1),
     ``ds`` / ``dt`` (the whitening scales), ``mode``, ``select`` and ``meta``.
     """
-    p = {**DEFAULTS, **params}
-    unknown = sorted(set(p) - set(DEFAULTS))
-    if unknown:
-        raise ValueError(f"aligner dynamics: unknown parameters {unknown}; known: {sorted(DEFAULTS)}")
+    p = with_defaults("dynamics", DEFAULTS, params)
     if p["mode"] not in ("auto", "intertwine", "feasible"):
         raise ValueError(f"aligner dynamics: mode must be auto, intertwine or feasible, got {p['mode']!r}")
     if p["select"] not in ("auto", "lqr_ratio", "residual"):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import AlignContext, Traces, register
+from . import AlignContext, Traces, register, with_defaults
 from ._linear import mapping_from_chi
 
 DEFAULTS = {"n_points": 200, "features": "state", "standardize": True, "loss": "square_loss",
@@ -51,10 +51,7 @@ def align_gw(source: Traces, target: Traces, params: dict, context: AlignContext
         import ot
     except ImportError:
         raise ValueError("aligner gw needs POT (pip install pot; `make venv` installs it)") from None
-    p = {**DEFAULTS, **params}
-    unknown = sorted(set(p) - set(DEFAULTS))
-    if unknown:
-        raise ValueError(f"aligner gw: unknown parameters {unknown}; known: {sorted(DEFAULTS)}")
+    p = with_defaults("gw", DEFAULTS, params)
     rng = np.random.default_rng(int(p["seed"]))
     ss, ts = context.source_system, context.target_system
     xs, fs = _points(source, p["features"], float(getattr(ss, "dt", 1.0) or 1.0), int(p["n_points"]), rng)

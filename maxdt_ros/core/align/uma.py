@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from . import AlignContext, Traces, register
+from . import AlignContext, Traces, register, with_defaults
 from ..uma import align as uma_align
 
 #: the keys of ``params`` and their defaults (those of the transfer configs)
@@ -12,10 +12,7 @@ DEFAULTS = {"k": 4, "mu": 1.0, "d": None, "graph": "heat", "top_q": None, "scale
 
 @register("uma")
 def align_uma(source: Traces, target: Traces, params: dict, context: AlignContext):
-    p = {**DEFAULTS, **params}
-    unknown = sorted(set(p) - set(DEFAULTS))
-    if unknown:
-        raise ValueError(f"aligner uma: unknown parameters {unknown}; known: {sorted(DEFAULTS)}")
+    p = with_defaults("uma", DEFAULTS, params)
     stride = int(p.pop("stride"))
     Xs = source.states[:, ::stride].reshape(-1, source.states.shape[2])
     Xt = target.states[:, ::stride].reshape(-1, target.states.shape[2])
