@@ -16,14 +16,11 @@ LAYERS = ("core", "bags", "experiments", "ros", "cli")
 
 def _layer(module: str) -> str:
     parts = module.split(".")[1:]  # drop "maxdt_ros"
-    head = parts[0] if parts else ""
-    if head in ("cli", "bag_cli"):
-        return "cli"
-    if head in ("ros", "orchestrator"):
-        return "ros"
-    if head in LAYERS:
-        return head
-    return "package"  # maxdt_ros/__init__.py
+    if not parts:
+        return "package"  # maxdt_ros/__init__.py
+    if parts[0] not in LAYERS:
+        raise AssertionError(f"{module} is in no layer: put it under one of {', '.join(LAYERS)}")
+    return parts[0]
 
 
 def _modules() -> dict[str, Path]:
