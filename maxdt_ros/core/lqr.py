@@ -30,7 +30,7 @@ def equilibrium_input(system: System, tol: float = 1e-9, iterations: int = 20) -
     exact zeros, so nothing changes for them); otherwise Gauss-Newton on the discrete step map.
     Raises ValueError if no input within the action limits holds the goal (residual > ``tol``
     relative to the state's scale), naming the residual."""
-    m, k = system.state_dim, system.action_dim
+    k = system.action_dim
     g = system.goal[None, :]
     u = np.zeros((1, k))
     r = system.step_unchecked(g, u)[0] - g[0]

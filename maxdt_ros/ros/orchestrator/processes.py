@@ -83,7 +83,7 @@ class NodeProcesses:
     def _external_hint(self, node: PlannedNode) -> str:
         peers = self.env.get("ROS_STATIC_PEERS", "")
         env = f"ROS_DOMAIN_ID={self.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE={self.discovery}" + (
-            f" ROS_STATIC_PEERS='<this host>'" if peers else "")
+            " ROS_STATIC_PEERS='<this host>'" if peers else "")
         return (f"{env} ros2 run maxdt_ros {node.executable} --ros-args --params-file "
                 f"{self.dir / 'params' / (node.key + '.yaml')} -r __ns:={node.namespace}")
 
