@@ -221,3 +221,16 @@ def test_every_aligner_through_learn_mapping(name):
     assert m.chi_s.shape == (4, 2) and m.chi_s_pinv.shape == (2, 4)
     assert m.metadata["aligner"] == name
     assert np.all(np.isfinite(m.to_source(cp.sample_start(np.random.default_rng(SEED), 5))))
+
+
+def test_pinv_of_a_mapping_ignores_directions_it_barely_maps():
+    """χ_S⁺ of a mapping with a tiny spurious entry is the clean mapping's, not a 500x gain."""
+    from maxdt_ros.core.align._linear import mapping_from_chi
+
+    clean = np.zeros((6, 4))
+    clean[0, 2] = clean[1, 2] = clean[3, 3] = clean[4, 3] = 1.0
+    noisy = clean.copy()
+    noisy[2, 0] = 0.002  # a direction χ maps with 0.1 % of its gain
+    m = mapping_from_chi(noisy, {})
+    np.testing.assert_allclose(m.chi_s_pinv, np.linalg.pinv(clean), atol=1e-12)
+    assert np.abs(np.linalg.pinv(noisy)).max() > 100  # what the plain pseudo-inverse would give

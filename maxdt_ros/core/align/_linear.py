@@ -16,6 +16,9 @@ from ..mapping import InterStateMapping
 __all__ = ["LinearModel", "fit_dynamics", "vec", "unvec", "flip_sign", "fix_scale", "mapping_from_chi",
            "frob_distance", "start_std", "state_std"]
 
+#: χ_S⁺ ignores directions that χ_S maps with less than this fraction of its largest gain
+PINV_RCOND = 1e-2
+
 _FLOOR = 1e-9
 
 
@@ -135,7 +138,7 @@ def fix_scale(chi: np.ndarray, source_spread: np.ndarray, target_spread: np.ndar
     spreads more than the source's own start states (the largest ratio of standard deviations is 1).
     Returns (scaled χ, factor).
     """
-    pinv = np.linalg.pinv(chi)
+    pinv = np.linalg.pinv(chi, rcond=PINV_RCOND)  # the χ_S⁺ the mapping will have
     cov = (pinv * target_spread**2) @ pinv.T  # cov of χ⁺ y₀, y₀ with independent coordinates
     ratio = np.sqrt(np.maximum(np.diag(cov), 0.0)) / source_spread
     r = float(ratio.max())
@@ -146,6 +149,11 @@ def fix_scale(chi: np.ndarray, source_spread: np.ndarray, target_spread: np.ndar
 
 def mapping_from_chi(chi: np.ndarray, metadata: dict) -> InterStateMapping:
     """An InterStateMapping with χ_S = ``chi``, χ_S⁺ = pinv χ_S, and a latent factorisation.
+
+    χ_S⁺ is the pseudo-inverse cut at :data:`PINV_RCOND`: a direction χ_S maps with under 1 % of
+    its largest gain is no correspondence, and inverting it would send target start states
+    hundreds of times out of the source's range (measured: entries of 500-800 in χ_S⁺ from
+    entries of 0.002 in χ_S, and a reflection far outside the source's start box).
 
     α_s, α_t come from the thin SVD χ = U Σ Vᵀ (d = rank): α_s = V, α_t = pinv(Σ Uᵀ)ᵀ … chosen so
     that pinv(α_tᵀ) α_sᵀ = χ and embed_source(x) = Vᵀx, embed_target(y) = Σ⁻¹Uᵀy agree on
@@ -160,7 +168,7 @@ def mapping_from_chi(chi: np.ndarray, metadata: dict) -> InterStateMapping:
     alpha_s = Vt.T  # (m_S, d)
     alpha_t = U / s  # (m_T, d): pinv(alpha_tᵀ) = U diag(s), so pinv(alpha_tᵀ) alpha_sᵀ = χ
     meta = {"source_dim": m_s, "target_dim": m_t, "d": d, **metadata}
-    return InterStateMapping(chi, np.linalg.pinv(chi), alpha_s, alpha_t, metadata=meta)
+    return InterStateMapping(chi, np.linalg.pinv(chi, rcond=PINV_RCOND), alpha_s, alpha_t, metadata=meta)
 
 
 def frob_distance(chi: np.ndarray, reference: np.ndarray) -> float:
