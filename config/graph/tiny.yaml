@@ -9,4 +9,6 @@ overrides:
   evaluation: {starts: 8}
 seed: 0
 baseline: true
-timeouts: {startup: 60, step: 10, run: 120}
+# stop_sigint: the grace before SIGTERM when the run stops its nodes; 3 s (the default) was not
+# always enough for the alignment node's exit on a machine at load 8 (seen once in a test run)
+timeouts: {startup: 60, step: 10, run: 120, stop_sigint: 10}
