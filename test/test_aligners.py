@@ -66,9 +66,14 @@ def test_dynamics_recovers_a_linear_change_of_coordinates():
     T = np.array([[2.0, 0.5], [-1.0, 1.5]])
     src = _random_traces(sm, 10, SEED)
     tgt = _transformed(_random_traces(sm, 6, SEED + 1), T)  # other traces, same dynamics in y = T x
-    m = align("dynamics", src, tgt, {"region": None})
+    m = align("dynamics", src, tgt, {"region": None, "select": "residual"})
     assert m.metadata["aligner"] == "dynamics" and m.metadata["mode"] == "intertwine"
     assert frob_distance(m.chi_s, T) < 1e-6
+    # the default selection leans towards an isometry only within μ of the residual: T is not one,
+    # and with a unique intertwiner the pull is of the order of μ (1e-4)
+    iso = align("dynamics", src, tgt, {"region": None})
+    assert iso.metadata["select"] == "isometry"
+    assert frob_distance(iso.chi_s, T) < 1e-3
     assert np.allclose(m.chi_s_pinv, np.linalg.pinv(m.chi_s))
     # the learned action map of an exact intertwiner: a_T = C a_S with C ∝ 1 (same actuator)
     assert np.asarray(m.metadata["action_map"]).shape == (1, 1)
@@ -103,6 +108,39 @@ def test_dynamics_same_system_other_parameters_is_near_identity():
     # scale: χ⁺ maps the target start box into the source's (largest spread ratio exactly 1)
     cov = (m.chi_s_pinv * (t_sys.start_spread / np.sqrt(3)) ** 2) @ m.chi_s_pinv.T
     assert np.max(np.sqrt(np.diag(cov)) / (s_sys.start_spread / np.sqrt(3))) == pytest.approx(1.0)
+
+
+def test_dynamics_picks_a_well_conditioned_intertwiner_among_many():
+    """The quadrotor's decoupled axes admit many intertwiners; the default picks a near-isometry.
+
+    The smallest eigenvector alone is an arbitrary mixture (near-singular: χ⁺ would blow up the
+    target's starts); ``select="isometry"`` keeps the residual near-null and χ well conditioned.
+    """
+    from maxdt_ros.core.align._linear import vec
+    from maxdt_ros.core.align.dynamics import dynamics_objective
+
+    s_sys = make_system("quadrotor")
+    t_sys = make_system("quadrotor", params={"arm_length": 0.30, "mass": 0.65, "inertia_x": 0.00872,
+                                             "inertia_y": 0.00872, "inertia_z": 0.0157})
+    rng = np.random.default_rng(SEED)
+    pi = lqr_policy(s_sys, 0.3)
+    ro = sample_traces(InProcessEnv(s_sys), pi, 20, rng)
+    src = Traces(ro.states, ro.actions)
+    ro = sample_traces(InProcessEnv(t_sys), LinearGaussianPolicy.random(6, 4, 0.3, rng, 0.5), 10, rng, 25)
+    tgt = Traces(ro.states, ro.actions)
+    ctx = AlignContext(source_system=s_sys, target_system=t_sys, source_policy=pi)
+    obj = dynamics_objective(src, tgt, {}, ctx)
+    lam_max = np.linalg.eigvalsh(obj["H"])[-1]
+    conds, resid = {}, {}
+    for sel in ("residual", "isometry"):
+        m = align("dynamics", src, tgt, {"select": sel}, ctx)
+        sv = np.linalg.svd(m.chi_s * s_sys.start_spread[None, :] / t_sys.start_spread[:, None], compute_uv=False)
+        conds[sel] = sv[-1] / sv[0]
+        w = vec(m.chi_s * obj["ds"][None, :] / obj["dt"][:, None])  # back to the whitened χ̃ of H
+        resid[sel] = float(w @ obj["H"] @ w / (w @ w) / lam_max)
+    assert conds["residual"] < 0.05  # measured 2e-4 (seed 1000): a near-singular mixture
+    assert conds["isometry"] > 0.6  # measured 0.88 (0.72-0.88 on seeds 1000-1003)
+    assert resid["isometry"] < 1e-4  # measured 1.5e-6 (residual: 2e-10): still a near-null intertwiner
 
 
 def test_dynamics_needs_actions():

@@ -10,7 +10,14 @@ domain's trace-state standard deviations (so that no unit dominates):
     ``‖χ F_S − F_T χ‖² + ‖(I − Π_T) χ G_S‖²`` with Π_T the projector on range G_T; χ is its
     smallest eigenvector under ‖χ‖_F = 1 (which excludes χ = 0; C is reported in the metadata).
     Needs the source and the target to share eigen-structure: a stable oscillator has no
-    intertwiner with an unstable pole, so across domains it fails.
+    intertwiner with an unstable pole, so across domains it fails. A system with symmetries has
+    many intertwiners (the quadrotor's three decoupled attitude axes: any invertible mixing of the
+    axes, about nine near-null eigenvalues), and the smallest eigenvector is then an arbitrary,
+    often near-singular mixture of them (measured: χ with singular values from 36 to 0.3) whose
+    χ⁺ sends the target's starts far outside the source's region. ``select="isometry"`` (the
+    default here) picks among them the one closest to an isometry in the tasks' own units: χ in
+    start-spread units and the action map C in action-limit units (:func:`_nearest_isometry`);
+    ``select="residual"`` is the smallest eigenvector.
 
 ``feasible`` (across domains)
     The reflected trajectories y = χ x(t) of π*_S's closed loop ẋ = F_S^cl x must be ones the
@@ -45,10 +52,10 @@ import scipy.linalg
 
 from . import AlignContext, Traces, register, with_defaults
 from ._linear import (LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std, state_std,
-                      unvec)
+                      unvec, vec)
 
 DEFAULTS = {"mode": "auto", "select": "auto", "closed_loop": "traces", "rho": 100.0, "bias": True,
-            "ridge": 1e-8, "scale": "start", "region": 2.0}
+            "ridge": 1e-8, "scale": "start", "region": 2.0, "mu": 1e-4}
 
 
 def _quad(fn, rows: int, cols: int) -> np.ndarray:
@@ -71,6 +78,39 @@ def _smallest(H: np.ndarray, B: np.ndarray | None = None) -> tuple[np.ndarray, n
     else:
         w, V = scipy.linalg.eigh(H, 0.5 * (B + B.T))
     return w, V[:, 0]
+
+
+def _polar(X: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(X, full_matrices=False)
+    return U @ Vt
+
+
+def _nearest_isometry(H: np.ndarray, v0: np.ndarray, mu: float, maps: list[tuple[np.ndarray, int, int]],
+                      iters: int = 300, tol: float = 1e-10) -> tuple[np.ndarray, int]:
+    """The v = vec χ̃ that minimises vᵀ H v + μ λ_max Σ_k ‖M_k v − vec P_k‖² over v and (partial) isometries P_k.
+
+    Each of ``maps`` is (M_k, rows, cols): a linear image of χ̃ that should be an isometry (χ in
+    start-spread units; the action map C in action-limit units). Alternating minimisation from the
+    smallest eigenvector ``v0``, each step lowering the objective: P_k is the polar factor of
+    unvec(M_k v), then v = (H + μλ Σ M_kᵀM_k)⁻¹ μλ Σ M_kᵀ vec P_k. Directions of χ̃ whose residual
+    is well under μ λ_max (λ_max: H's largest eigenvalue) are free and follow the P_k: among
+    near-null solutions the isometry wins; directions with a larger residual are suppressed.
+    Returns (v, iterations).
+    """
+    H = 0.5 * (H + H.T)
+    lam = mu * float(np.linalg.eigvalsh(H)[-1])
+    cho = scipy.linalg.cho_factor(H + lam * sum(M.T @ M for M, _, _ in maps))
+    M0, r0, c0 = maps[0]
+    v = v0 * np.sqrt(min(r0, c0)) / max(float(np.linalg.norm(M0 @ v0)), 1e-300)
+    it = 0
+    for it in range(1, iters + 1):
+        rhs = sum(M.T @ vec(_polar(unvec(M @ v, r, k))) for M, r, k in maps)
+        new = scipy.linalg.cho_solve(cho, lam * rhs)
+        done = np.linalg.norm(new - v) <= tol * max(np.linalg.norm(v), 1e-300)
+        v = new
+        if done:
+            break
+    return v, it
 
 
 def _projector_out(G: np.ndarray) -> np.ndarray:
@@ -127,8 +167,10 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
     p = with_defaults("dynamics", DEFAULTS, params)
     if p["mode"] not in ("auto", "intertwine", "feasible"):
         raise ValueError(f"aligner dynamics: mode must be auto, intertwine or feasible, got {p['mode']!r}")
-    if p["select"] not in ("auto", "lqr_ratio", "residual"):
-        raise ValueError(f"aligner dynamics: select must be auto, lqr_ratio or residual, got {p['select']!r}")
+    if p["select"] not in ("auto", "lqr_ratio", "residual", "isometry"):
+        raise ValueError(f"aligner dynamics: select must be auto, lqr_ratio, residual or isometry, got {p['select']!r}")
+    if not (np.isfinite(float(p["mu"])) and float(p["mu"]) > 0):
+        raise ValueError(f"aligner dynamics: mu must be a positive number, got {p['mu']!r}")
     if p["scale"] not in ("start", "none"):
         raise ValueError(f"aligner dynamics: scale must be 'start' or 'none', got {p['scale']!r}")
     if source.actions is None or target.actions is None:
@@ -140,8 +182,8 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
     if mode == "auto":
         mode = "intertwine" if _same_domain(source, target, context) else "feasible"
     select = p["select"]
-    if select == "auto":  # measured (benchmarks/bench_aligners.py): the ratio helps only across domains
-        select = "residual" if mode == "intertwine" else "lqr_ratio"
+    if select == "auto":  # measured on dev seeds 1000-1004 (benchmarks/bench_aligners.py, README "Aligners")
+        select = "isometry" if mode == "intertwine" else "lqr_ratio"
     bias, ridge = bool(p["bias"]), float(p["ridge"])
     region = None if p["region"] is None else float(p["region"])
     ms = fit_dynamics(source, ss, bias=bias, ridge=ridge, region=region)
@@ -194,6 +236,31 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
     return {"H": H, "B": B, "ds": ds, "dt": dt_, "mode": mode, "select": select, "meta": meta, "params": p}
 
 
+def _isometry_maps(source: Traces, target: Traces, ctx: AlignContext, obj: dict) -> list:
+    """The images of vec χ̃ that ``select="isometry"`` asks to be isometries (see :func:`_nearest_isometry`).
+
+    χ in start-spread units, χ̂ = S_T⁻¹ χ S_S = S_T⁻¹ D_T χ̃ D_S⁻¹ S_S (the task's own scales,
+    so a correspondence of equally wide start boxes is an isometry), and, where the criterion has
+    an action map (intertwine), C = G_T⁺ χ G_S in action-limit units: two rotors of the same kind
+    correspond, a strong actuator does not stand in for a weak one.
+    """
+    ss, ts = ctx.source_system, ctx.target_system
+    m_s, m_t = source.states.shape[2], target.states.shape[2]
+    ds, dt_ = obj["ds"], obj["dt"]
+    maps = [(np.diag(vec(np.outer(dt_ / start_std(target, ts), start_std(source, ss) / ds))), m_t, m_s)]
+    am = obj["meta"].get("_action_map")
+    if am is not None:
+        Gp, Gs, da_s, da_t = am
+        lim_s = getattr(ss, "action_limit", None)
+        lim_t = getattr(ts, "action_limit", None)
+        lim_s = da_s if lim_s is None else np.asarray(lim_s, float)
+        lim_t = da_t if lim_t is None else np.asarray(lim_t, float)
+        A = Gp / (da_t * lim_t)[:, None]  # Ĉ = L_T⁻¹ C L_S, C = D_a,T⁻¹ (G̃_T⁺ χ̃ G̃_S) D_a,S
+        Bm = Gs * (da_s * lim_s)[None, :]
+        maps.append((np.kron(Bm.T, A), A.shape[0], Bm.shape[1]))
+    return maps
+
+
 @register("dynamics")
 def align_dynamics(source: Traces, target: Traces, params: dict, context: AlignContext):
     ss, ts = context.source_system, context.target_system
@@ -201,6 +268,9 @@ def align_dynamics(source: Traces, target: Traces, params: dict, context: AlignC
     obj = dynamics_objective(source, target, params, context)
     meta, ds, dt_ = obj["meta"], obj["ds"], obj["dt"]
     w, v = _smallest(obj["H"], obj["B"])
+    if obj["select"] == "isometry":
+        v, meta["isometry_iterations"] = _nearest_isometry(obj["H"], v, float(obj["params"]["mu"]),
+                                                           _isometry_maps(source, target, context, obj))
     chi_w = unvec(v, m_t, m_s)
     am = meta.pop("_action_map", None)
     if am is not None:
