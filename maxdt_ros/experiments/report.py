@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["results_table"]
 
 
@@ -55,8 +57,11 @@ def results_table(path) -> str:
             out.append(f"| {name} | Spearman ρ(J(θ0), n) = {s['spearman_start_vs_samples']:.2f} | | | |")
     ps = res.get("procrustes_study")
     if ps:
+        within = ps.get("spearman_rho_within", float("nan"))
+        within = (f"ρ = {within:.2f}" if np.isfinite(within) else
+                  "not defined (the default aligner has no embedding of its own)")
         out.append(f"\nFig. 4d over {len(ps['pairs'])} transfer pairs: Spearman ρ(cross-domain Procrustes, "
                    f"‖θ0 − θ*‖/‖θ*‖) = {ps['spearman_rho']:.2f} (p = {ps['p_value']:.2g}); the paper's within-domain "
-                   f"score: ρ = {ps.get('spearman_rho_within', float('nan')):.2f}; {ps.get('failed_pairs', 0)} pairs failed.")
+                   f"score: {within}; {ps.get('failed_pairs', 0)} pairs failed.")
     out.append(f"\nWall time: {res.get('wall_time', float('nan')):.0f} s with --jobs {res.get('jobs', '?')}.")
     return "\n".join(out)
