@@ -79,29 +79,46 @@ def test_published_chi_s_equals_the_cores_and_realigns_on_a_newer_batch(graph):
     assert d["target_iteration"] == 1 and d["source_traces"] == 6
 
 
-def test_alignment_node_runs_the_named_aligner_with_its_params(graph):
+ALIGNER_CASES = {  # every aligner, with parameters given as the node's YAML string
+    "dynamics": ({"region": 3.0}, "{region: 3.0}"),
+    "uma": ({"scale": 0.1}, "{scale: 0.1}"),
+    "gw": ({}, ""),
+    "anchored": ({"pairs": [["x", "x", 1.0]]}, "{pairs: [[x, x, 1.0]]}"),
+}
+
+
+@pytest.mark.parametrize("name", list(ALIGNER_CASES))
+def test_alignment_node_runs_the_named_aligner_with_its_params(graph, name):
     """aligner + aligner_params (YAML) reach the core, with the traces' actions: the same mapping."""
     g = graph
+    params, text = ALIGNER_CASES[name]
     ssys, tsys = make_system("mass_spring_damper"), make_system("mass_spring_damper", params={"mass": 2.0})
     rng = np.random.default_rng(8)
     src = sample_traces(InProcessEnv(ssys), lqr_policy(ssys, 1.0), 6, rng, 30)
     tgt = sample_traces(InProcessEnv(tsys), LinearGaussianPolicy.random(2, 1, 1.0, rng), 4, rng, 25)
-    cfg = TransferConfig(n_source=6, n_target=4, aligner={"name": "dynamics", "region": 3.0})
+    cfg = TransferConfig(n_source=6, n_target=4, aligner={"name": name, **params})
     expected = learn_mapping(src, tgt, cfg, ssys, tsys)
-    got = g.subscribe(MappingMsg, "/ald/chi_s", qos.LATCHED)
-    g.start("alignment", namespace="/ald", parameters={
-        "source_topic": "/sd/trajectories", "target_topic": "/td/trajectories", "output_topic": "/ald/chi_s",
-        "n_source": 6, "n_target": 4, "aligner": "dynamics", "aligner_params": "{region: 3.0}"})
-    spub = g.node.create_publisher(type(trajectories_to_msg(src)), "/sd/trajectories", qos.TRAJECTORIES)
-    tpub = g.node.create_publisher(type(trajectories_to_msg(src)), "/td/trajectories", qos.TRAJECTORIES)
-    g.wait_until(lambda: g.node.count_subscribers("/sd/trajectories") and g.node.count_subscribers("/td/trajectories"),
-                 30, "the alignment node's subscriptions")
+    ns = f"/ald_{name}"
+    got = g.subscribe(MappingMsg, f"{ns}/chi_s", qos.LATCHED)
+    node_params = {"source_topic": f"{ns}/s/trajectories", "target_topic": f"{ns}/t/trajectories",
+                   "output_topic": f"{ns}/chi_s", "n_source": 6, "n_target": 4, "aligner": name}
+    if text:
+        node_params["aligner_params"] = text
+    g.start("alignment", namespace=ns, parameters=node_params)
+    spub = g.node.create_publisher(type(trajectories_to_msg(src)), f"{ns}/s/trajectories", qos.TRAJECTORIES)
+    tpub = g.node.create_publisher(type(trajectories_to_msg(src)), f"{ns}/t/trajectories", qos.TRAJECTORIES)
+    g.wait_until(lambda: g.node.count_subscribers(f"{ns}/s/trajectories") and
+                 g.node.count_subscribers(f"{ns}/t/trajectories"), 30, "the alignment node's subscriptions")
     spub.publish(trajectories_to_msg(src, domain="source", system=ssys.name))
     tpub.publish(trajectories_to_msg(tgt, domain="target", system=tsys.name))
-    msg = g.wait_until(lambda: got[-1] if got else None, 60, "a mapping on /ald/chi_s")
-    assert msg.aligner == "dynamics"
-    assert msg_to_mapping(msg) == expected  # arrays bit-exact, metadata (aligner_params, scores) included
-    assert msg_to_mapping(msg).metadata["aligner_params"] == {"region": 3.0}
+    msg = g.wait_until(lambda: got[-1] if got else None, 60, f"a mapping on {ns}/chi_s")
+    assert msg.aligner == name
+    got_m = msg_to_mapping(msg)
+    untimed = lambda m: {k: v for k, v in m.metadata.items() if k != "timings"}  # uma's wall times differ
+    assert all(np.array_equal(getattr(got_m, a), getattr(expected, a)) for a in ("chi_s", "chi_s_pinv", "alpha_s", "alpha_t"))
+    assert json.dumps(untimed(got_m), sort_keys=True) == json.dumps(untimed(expected), sort_keys=True)
+    recorded = got_m.metadata["aligner_params"]  # uma records its defaults too
+    assert {k: recorded[k] for k in params} == params
 
 
 def test_alignment_node_publishes_a_given_mapping_file(graph, tmp_path):

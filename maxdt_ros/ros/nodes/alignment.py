@@ -50,7 +50,7 @@ from ...core.transfer import learn_mapping
 from .. import qos
 from ..convert import ConversionError, mapping_to_msg, msg_to_trajectories
 from ..params import ParameterError, declare_and_read, help_text
-from . import run_node
+from . import procrustes_text, run_node
 from .alignment_params import NODE_NAME, PARAMETERS, SUMMARY
 
 
@@ -260,7 +260,7 @@ class AlignmentNode(Node):
         self.get_logger().info(
             f"published chi_S #{self.published} ({tsys.state_dim}x{ssys.state_dim}, aligner "
             f"{mapping.metadata.get('aligner')}, d={mapping.latent_dim}, "
-            f"Procrustes {mapping.metadata.get('procrustes', float('nan')):.4g}) from "
+            f"{procrustes_text(mapping.metadata)}) from "
             f"{mapping.metadata.get('n_source')} source and {mapping.metadata.get('n_target')} target points "
             f"in {seconds:.2f} s")
         self._publish_diagnostics()

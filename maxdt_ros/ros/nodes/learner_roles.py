@@ -19,6 +19,7 @@ from ...core.transfer import initial_policy, initialise_target, rng_streams, sam
 from .. import qos
 from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg
 from ..waitset import ManualCallbackGroup
+from . import procrustes_text
 
 __all__ = ["Role", "SourceRole", "TargetRole", "BaselineRole", "ROLES", "pg_dict"]
 
@@ -191,8 +192,8 @@ class TargetRole(Role):
                 accept=lambda m: self._mapping_fits(m, ssys, tsys)))
             pi_s = msg_to_policy(node._wait_latched(self.policy_sub, PolicyParameters, "source policy",
                                                     accept=lambda m: self._policy_fits(m, ssys)))
-            self.log.info(f"got chi_S ({mapping.target_dim}x{mapping.source_dim}, Procrustes "
-                          f"{mapping.metadata.get('procrustes', float('nan')):.4g}) and pi*_S")
+            self.log.info(f"got chi_S ({mapping.target_dim}x{mapping.source_dim}, "
+                          f"{procrustes_text(mapping.metadata)}) and pi*_S")
             completed["source_policy"] = {"theta": pi_s.theta.tolist(), "sigma": pi_s.sigma.tolist(),
                                           "features": pi_s.features}
             node._complete("mapping", mapping.to_dict())

@@ -85,7 +85,9 @@ class RunResults:
             summary["jumpstart"] = summary["transfer_start"] - summary["baseline_start"]
         tgt = learners.get("target", {})
         if "mapping" in tgt:
-            summary["procrustes"] = tgt["mapping"].get("metadata", {}).get("procrustes")
+            score = tgt["mapping"].get("metadata", {}).get("procrustes")
+            # None where the aligner has no embedding (dynamics, gw, anchored): valid JSON, not NaN
+            summary["procrustes"] = score if isinstance(score, (int, float)) and score == score else None
         return summary
 
     def _lqr_return(self) -> float | None:
