@@ -222,6 +222,21 @@ def test_align_from_bags_equals_learn_mapping_on_the_same_arrays(tmp_path, capsy
     assert got.metadata["source_bag"] == str(tmp_path / "src")
 
 
+def test_align_with_an_aligner_without_embedding_prints_valid_json(tmp_path, capsys):
+    """`maxdt align --aligner dynamics`: no Procrustes score, said in words and as JSON null (not NaN)."""
+    src = _batches("mass_spring_damper", 2, 3, 10, 4, domain="source", role="source_optimal")
+    tgt = _batches("mass_spring_damper", 2, 3, 10, 4, domain="target", role="target_random")
+    bags.write_traces(tmp_path / "src", src, topic="/source/trajectories")
+    bags.write_traces(tmp_path / "tgt", tgt, topic="/target/trajectories")
+    rc = main(["align", "--source-bag", str(tmp_path / "src"), "--target-bag", str(tmp_path / "tgt"),
+               "--out", str(tmp_path / "chi.npz"), "--aligner", "dynamics"])
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert rc == 0
+    assert "no Procrustes score: aligner dynamics has no embedding" in printed[0]
+    line = json.loads(printed[-1], parse_constant=lambda c: pytest.fail(f"non-JSON constant {c} printed"))
+    assert line["procrustes"] is None and line["aligner"] == "dynamics"
+
+
 def test_align_one_bag_split_by_role_and_first_n_traces(tmp_path, capsys):
     src = _batches("cart_pole", 2, 4, 10, 5, domain="source", role="source_optimal")
     tgt = _batches("cart_pole", 2, 4, 10, 6, domain="target", role="target_random")

@@ -156,8 +156,8 @@ def test_state_batch_is_the_documented_type():
 
 
 def test_procrustes_log_text_says_when_an_aligner_has_no_score():
-    from maxdt_ros.ros.nodes import procrustes_text
+    from maxdt_ros.core.mapping import procrustes_text
 
-    assert procrustes_text({"procrustes": 0.25, "aligner": "uma"}) == "Procrustes 0.25"
+    assert procrustes_text({"procrustes": 0.25, "aligner": "uma"}) == "Procrustes score 0.25"
     for meta in ({"procrustes": float("nan"), "aligner": "dynamics"}, {"aligner": "dynamics"}):
         assert procrustes_text(meta) == "no Procrustes score: aligner dynamics has no embedding"

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ..core.mapping import procrustes_text
 from .bag import need_rosbags
 
 
@@ -67,9 +68,10 @@ def run(args) -> int:
     mapping.save(out)
     meta = mapping.metadata
     score = float(meta.get("procrustes", float("nan")))
+    score = score if score == score else None  # aligners without an embedding have none (JSON null)
     print(f"mapping {src.system} ({src.n} traces, {src.role or 'any role'}) -> {tgt.system} ({tgt.n} traces, "
           f"{tgt.role or 'any role'}): aligner {meta.get('aligner')}, d = {meta.get('d')}; "
-          f"Procrustes score {score:.6g}; written to {out}")
+          f"{procrustes_text(meta)}; written to {out}")
     print(json.dumps({"mapping": str(out), "procrustes": score, "source_bag": src.path, "target_bag": tgt.path,
                       "source_system": src.system, "target_system": tgt.system, "source_traces": src.n,
                       "target_traces": tgt.n, "aligner": meta.get("aligner"),

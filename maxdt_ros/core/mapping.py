@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-__all__ = ["InterStateMapping"]
+__all__ = ["InterStateMapping", "procrustes_text"]
 
 _ARRAYS = ("chi_s", "chi_s_pinv", "alpha_s", "alpha_t", "source_offset", "target_offset")
 
@@ -188,3 +188,15 @@ class InterStateMapping:
         src = self.metadata.get("source_domain", "source")
         tgt = self.metadata.get("target_domain", "target")
         return f"InterStateMapping({src} [{self.source_dim}] -> {tgt} [{self.target_dim}], d={self.latent_dim})"
+
+
+def procrustes_text(metadata: dict) -> str:
+    """The mapping's Procrustes score for a log line, or why it has none (aligners without an embedding)."""
+    value = metadata.get("procrustes")
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if value == value:
+        return f"Procrustes score {value:.4g}"
+    return f"no Procrustes score: aligner {metadata.get('aligner', '?')} has no embedding"

@@ -101,18 +101,6 @@ class _DeferredSignals:
 _DEFERRED = _DeferredSignals()
 
 
-def procrustes_text(metadata: dict) -> str:
-    """The mapping's Procrustes score for a log line, or why it has none (aligners without an embedding)."""
-    value = metadata.get("procrustes")
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        value = float("nan")
-    if value == value:
-        return f"Procrustes {value:.4g}"
-    return f"no Procrustes score: aligner {metadata.get('aligner', '?')} has no embedding"
-
-
 def critical():
     """``with critical(): ...``: SIGINT/SIGTERM wait until the block is done (see _DeferredSignals)."""
     return _DEFERRED

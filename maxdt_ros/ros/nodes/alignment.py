@@ -45,12 +45,13 @@ from std_msgs.msg import String
 
 from maxdt_interfaces.msg import InterStateMapping as MappingMsg, TrajectoryBatch
 
+from ...core.mapping import procrustes_text
 from ...core.systems import make_system, system_names
 from ...core.transfer import learn_mapping
 from .. import qos
 from ..convert import ConversionError, mapping_to_msg, msg_to_trajectories
 from ..params import ParameterError, declare_and_read, help_text
-from . import procrustes_text, run_node
+from . import run_node
 from .alignment_params import NODE_NAME, PARAMETERS, SUMMARY
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from maxdt_interfaces.msg import InterStateMapping as MappingMsg, PolicyParameters
 
+from ...core.mapping import procrustes_text
 from ...core.pg import PGResult, evaluate
 from ...core.policy import LinearGaussianPolicy
 from ...core.source_policy import train_source_policy
@@ -19,7 +20,6 @@ from ...core.transfer import initial_policy, initialise_target, rng_streams, sam
 from .. import qos
 from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg
 from ..waitset import ManualCallbackGroup
-from . import procrustes_text
 
 __all__ = ["Role", "SourceRole", "TargetRole", "BaselineRole", "ROLES", "pg_dict"]
 
