@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..core.mapping import procrustes_text
+from ..core.mapping import procrustes_score, procrustes_text
 from .bag import need_rosbags
 
 
@@ -67,8 +67,7 @@ def run(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     mapping.save(out)
     meta = mapping.metadata
-    score = float(meta.get("procrustes", float("nan")))
-    score = score if score == score else None  # aligners without an embedding have none (JSON null)
+    score = procrustes_score(meta)  # None (JSON null) for aligners without an embedding
     print(f"mapping {src.system} ({src.n} traces, {src.role or 'any role'}) -> {tgt.system} ({tgt.n} traces, "
           f"{tgt.role or 'any role'}): aligner {meta.get('aligner')}, d = {meta.get('d')}; "
           f"{procrustes_text(meta)}; written to {out}")

@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-__all__ = ["InterStateMapping", "procrustes_text"]
+__all__ = ["InterStateMapping", "procrustes_score", "procrustes_text"]
 
 _ARRAYS = ("chi_s", "chi_s_pinv", "alpha_s", "alpha_t", "source_offset", "target_offset")
 
@@ -190,13 +190,18 @@ class InterStateMapping:
         return f"InterStateMapping({src} [{self.source_dim}] -> {tgt} [{self.target_dim}], d={self.latent_dim})"
 
 
+def procrustes_score(metadata: dict) -> float | None:
+    """The mapping's Procrustes score, or None where its aligner has none (no embedding: NaN or absent)."""
+    try:
+        value = float(metadata.get("procrustes"))
+    except (TypeError, ValueError):
+        return None
+    return value if value == value else None
+
+
 def procrustes_text(metadata: dict) -> str:
     """The mapping's Procrustes score for a log line, or why it has none (aligners without an embedding)."""
-    value = metadata.get("procrustes")
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        value = float("nan")
-    if value == value:
+    value = procrustes_score(metadata)
+    if value is not None:
         return f"Procrustes score {value:.4g}"
     return f"no Procrustes score: aligner {metadata.get('aligner', '?')} has no embedding"

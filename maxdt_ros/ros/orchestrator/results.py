@@ -10,6 +10,8 @@ import time
 
 import numpy as np
 
+from ...core.mapping import procrustes_score
+
 __all__ = ["RunResults"]
 
 
@@ -85,9 +87,8 @@ class RunResults:
             summary["jumpstart"] = summary["transfer_start"] - summary["baseline_start"]
         tgt = learners.get("target", {})
         if "mapping" in tgt:
-            score = tgt["mapping"].get("metadata", {}).get("procrustes")
             # None where the aligner has no embedding (dynamics, gw, anchored): valid JSON, not NaN
-            summary["procrustes"] = score if isinstance(score, (int, float)) and score == score else None
+            summary["procrustes"] = procrustes_score(tgt["mapping"].get("metadata", {}))
         return summary
 
     def _lqr_return(self) -> float | None:
