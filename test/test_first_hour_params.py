@@ -36,9 +36,17 @@ def _done(g, future, what: str, timeout: float = 10.0):
 
 
 def _param_client(g, fqn: str) -> AsyncParameterClient:
+    """A parameter client whose requests are answered: services_are_ready sees only the request
+    side of discovery, and a request sent before the server has matched the reply reader can be lost
+    (seen once in a fresh-clone CI run), so a first list_parameters is repeated until it is answered."""
     client = AsyncParameterClient(g.node, fqn)
     g.wait_until(client.services_are_ready, 30, f"the parameter services of {fqn}")
-    return client
+    for _ in range(5):
+        future = client.list_parameters()
+        g.executor.spin_until_future_complete(future, timeout_sec=5.0)
+        if future.done():
+            return client
+    raise AssertionError(f"the parameter services of {fqn} never answered list_parameters")
 
 
 def dump(g, fqn: str) -> dict:
