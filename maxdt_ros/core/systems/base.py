@@ -73,6 +73,12 @@ class System:
         Actions are saturated to ``[-action_limit, action_limit]`` before integration.
     substeps : int, optional
         RK4 sub-steps per control step (the command is held over the whole step).
+    observe : mapping, optional
+        Another sensor convention: the task reports its state and takes its actions in other
+        coordinates (order, units, signs; a quadrotor's body axes turned about yaw), see
+        :mod:`maxdt_ros.core.systems.observe`. Every other argument stays in the model's
+        coordinates and units and is transformed; ``observation`` holds the parsed convention
+        (None without one).
     """
 
     name: ClassVar[str] = ""
@@ -81,6 +87,8 @@ class System:
     #: indices of the state components that are angles, in which the dynamics are 2 pi-periodic
     #: (a free-running simulator node wraps them to [-pi, pi) for publishing)
     angle_indices: ClassVar[tuple[int, ...]] = ()
+    #: the period of each angle in ``angle_indices`` (2 pi; 360 for an angle observed in degrees)
+    angle_periods: ClassVar[tuple[float, ...]] = ()
     parameter_defaults: ClassVar[dict[str, float]] = {}
     #: parameters that must be > 0 (masses, lengths, inertias, ...); others only finite (>= 0 if
     #: listed in ``nonnegative_parameters``)
@@ -106,6 +114,7 @@ class System:
         start_spread=None,
         action_limit=None,
         substeps: int | None = None,
+        observe=None,
     ) -> None:
         p = dict(self.parameter_defaults)
         for key, value in (params or {}).items():
@@ -149,6 +158,14 @@ class System:
         if np.any(self.action_limit <= 0):
             raise ValueError(f"{self.name}: action_limit must be > 0, got {self.action_limit.tolist()}")
         self._check_params()
+        if not type(self).angle_periods:
+            self.angle_periods = tuple(2.0 * np.pi for _ in self.angle_indices)
+        self.observation = None
+        if observe is not None:
+            from .observe import parse_observation
+
+            self.observation = parse_observation(observe, self)
+            self.observation.transform_task(self)
 
     # -- to implement -------------------------------------------------------------------------
     def derivatives(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -169,7 +186,7 @@ class System:
 
     def describe(self) -> dict:
         """A JSON-ready description of this task."""
-        return {
+        d = {
             "name": self.name,
             "state_names": list(self.state_names),
             "action_names": list(self.action_names),
@@ -177,6 +194,9 @@ class System:
             "dt": self.dt,
             "horizon": self.horizon,
         }
+        if self.observation is not None:
+            d["observe"] = self.observation.describe(type(self))
+        return d
 
     def check_states(self, s) -> np.ndarray:
         return as_batch(s, self.state_dim, f"{self.name} states")
@@ -197,7 +217,16 @@ class System:
         return self.step_unchecked(s, self.saturate(a))
 
     def step_unchecked(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
-        """RK4 over ``dt`` (in ``substeps`` pieces) with the action held; no validation."""
+        """RK4 over ``dt`` (in ``substeps`` pieces) with the action held; no validation.
+
+        With an ``observe`` convention: ``P step(P⁻¹ s, P_a a)`` (the model's step, in and out
+        of the observed coordinates)."""
+        obs = self.observation
+        if obs is not None:
+            return obs.state_from_physical(self._rk4(obs.state_to_physical(s), obs.action_to_physical(a)))
+        return self._rk4(s, a)
+
+    def _rk4(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
         h = self.dt / self.substeps
         f = self.derivatives
         for _ in range(self.substeps):
@@ -223,4 +252,5 @@ class System:
 
     def __repr__(self) -> str:
         overrides = {k: v for k, v in self.params.items() if v != self.parameter_defaults[k]}
-        return f"{type(self).__name__}({overrides or ''})"
+        obs = "" if self.observation is None else f"{', ' if overrides else ''}observe={self.observation.spec!r}"
+        return f"{type(self).__name__}({overrides or ''}{obs})"
