@@ -38,7 +38,8 @@ REFERENCE_ROWS = ("oracle", "ideal")
 #: every row of a table, in order, for a scenario whose only aligner is the default ``uma``
 ROWS = BASELINE_ROWS + ("uma",) + REFERENCE_ROWS
 #: rows whose θ_T⁽⁰⁾ comes from a mapping (compared with the control)
-SCENARIOS = ("sm_to_sm", "cp_to_cp", "3cp_to_3cp", "qr_to_qr", "sm_to_cp", "cp_to_3cp", "cp_to_qr")
+SCENARIOS = ("sm_to_sm", "cp_to_cp", "3cp_to_3cp", "qr_to_qr", "sm_to_cp", "cp_to_3cp", "cp_to_qr",
+             "cp_to_cp_remapped", "qr_to_qr_remapped")
 
 
 @dataclass
@@ -54,6 +55,9 @@ class TaskSpec:
     start_spread: list[float] | None = None
     action_limit: list[float] | None = None
     substeps: int | None = None
+    #: another sensor convention (order, units, signs; a quadrotor's frame turned about yaw): see
+    #: maxdt_ros.core.systems.observe; every other field stays in the model's coordinates and units
+    observe: dict[str, Any] | None = None
 
     def build(self) -> System:
         kw = {k: v for k, v in asdict(self).items() if k not in ("system", "params") and v is not None}
