@@ -184,7 +184,8 @@ def _cache_dir() -> Path:
 def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGaussianPolicy, dict]:
     """π*_S for the scenario, trained once and cached by a hash of the source task and settings."""
     system = sc.source.build()
-    spec = {"task": asdict(sc.source), "policy": asdict(sc.source_policy), "version": 1}
+    task = {k: v for k, v in asdict(sc.source).items() if not (k == "observe" and v is None)}  # keys as before observe
+    spec = {"task": task, "policy": asdict(sc.source_policy), "version": 1}
     key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
     env = InProcessEnv(system)
     starts = system.sample_start(np.random.default_rng(sc.evaluation.seed + 1), sc.evaluation.starts)
