@@ -272,3 +272,87 @@ def test_pinv_of_a_mapping_ignores_directions_it_barely_maps():
     m = mapping_from_chi(noisy, {})
     np.testing.assert_allclose(m.chi_s_pinv, np.linalg.pinv(clean), atol=1e-12)
     assert np.abs(np.linalg.pinv(noisy)).max() > 100  # what the plain pseudo-inverse would give
+
+
+def _action_map_residual(m):
+    """‖χ G_S − G_T C‖_F / ‖χ G_S‖_F of a returned mapping, with the aligner's own fitted models."""
+    C = np.asarray(m.metadata["action_map"])
+    Gs = np.asarray(m.metadata["source_model"]["G"])
+    Gt = np.asarray(m.metadata["target_model"]["G"])
+    cg = m.chi_s @ Gs
+    assert C.shape == (Gt.shape[1], Gs.shape[1])
+    return float(np.linalg.norm(cg - Gt @ C) / np.linalg.norm(cg))
+
+
+def _cp_pair():
+    s_sys = make_system("cart_pole")
+    t_sys = make_system("cart_pole", params={"cart_mass": 1.5, "pole_mass": 0.2, "pole_half_length": 0.7})
+    pi = lqr_policy(s_sys, 3.0)
+    src = sample_traces(InProcessEnv(s_sys), pi, 20, np.random.default_rng(SEED))
+    tgt = _random_traces(t_sys, 10, SEED + 1, horizon=25, scale=1.0, sigma=3.0)
+    return s_sys, t_sys, pi, Traces(src.states, src.actions), tgt
+
+
+def _qr_pair():
+    s_sys = make_system("quadrotor")
+    t_sys = make_system("quadrotor", params={"arm_length": 0.30, "mass": 0.65, "inertia_x": 0.00872,
+                                             "inertia_y": 0.00872, "inertia_z": 0.0157})
+    rng = np.random.default_rng(SEED)
+    pi = lqr_policy(s_sys, 0.3)
+    ro = sample_traces(InProcessEnv(s_sys), pi, 20, rng)
+    src = Traces(ro.states, ro.actions)
+    ro = sample_traces(InProcessEnv(t_sys), LinearGaussianPolicy.random(6, 4, 0.3, rng, 0.5), 10, rng, 25)
+    return s_sys, t_sys, pi, src, Traces(ro.states, ro.actions)
+
+
+@pytest.mark.parametrize("pair", [_cp_pair, _qr_pair], ids=["cart_pole", "quadrotor"])
+@pytest.mark.parametrize("select", ["isometry", "residual"])
+def test_dynamics_action_map_is_the_one_of_the_returned_chi(pair, select):
+    """metadata["action_map"] is C with χ G_S = G_T C for the returned χ_S (after sign and scale), raw units.
+
+    It used to be computed from the unit-norm whitened χ before the sign flip and the scale fix, with
+    the action whitening undone the wrong way round (residual 0.19-2.31 on cp_to_cp dev seeds).
+    """
+    s_sys, t_sys, pi, src, tgt = pair()
+    m = align("dynamics", src, tgt, {"select": select}, AlignContext(s_sys, t_sys, pi))
+    assert m.metadata["mode"] == "intertwine"
+    assert _action_map_residual(m) < 0.01  # measured ≤ 3e-4 (seed 1000)
+    C = np.asarray(m.metadata["action_map"])
+    Gs = np.asarray(m.metadata["source_model"]["G"])
+    Gt = np.asarray(m.metadata["target_model"]["G"])
+    np.testing.assert_allclose(C, np.linalg.pinv(Gt) @ m.chi_s @ Gs, rtol=1e-10, atol=1e-12)
+    for key in ("F", "G", "b"):  # the fitted target model in raw units
+        assert np.asarray(m.metadata["target_model"][key]).shape == {"F": (t_sys.state_dim,) * 2,
+                                                                     "G": (t_sys.state_dim, t_sys.action_dim),
+                                                                     "b": (t_sys.state_dim,)}[key]
+    assert m.metadata["action_map_residual"] == pytest.approx(_action_map_residual(m))
+
+
+def test_dynamics_action_map_hands_the_cart_pole_policy_over():
+    """π*_S pushed through the returned mapping, a_T = C K_S χ⁺ s_T, stabilises the other cart-pole."""
+    from maxdt_ros.core.metrics import success
+    from maxdt_ros.core.pg import rollout
+
+    s_sys, t_sys, pi, src, tgt = _cp_pair()
+    m = align("dynamics", src, tgt, {}, AlignContext(s_sys, t_sys, pi))
+    C = np.asarray(m.metadata["action_map"])
+    K = C @ pi.theta[:4].T @ m.chi_s_pinv
+    mapped = LinearGaussianPolicy(np.vstack([K.T, (C @ pi.theta[4])[None, :]]), 3.0)
+    starts = t_sys.sample_start(np.random.default_rng(12345), 30)
+    assert success(t_sys, rollout(InProcessEnv(t_sys), mapped, starts, None, None).states).mean() == 1.0
+
+
+def test_dynamics_feasible_reports_the_reflection_gain():
+    """Cross-domain: K_T = G_T⁺ (χ F_S^cl − F_T χ) χ⁺ makes the fitted target model follow y = χ x."""
+    sm, cp, pi, src, tgt = _sm_to_cp()
+    m = align("dynamics", src, tgt, {}, AlignContext(sm, cp, pi))
+    assert m.metadata["mode"] == "feasible" and "action_map" not in m.metadata
+    K = np.asarray(m.metadata["reflection_gain"])
+    assert K.shape == (cp.action_dim, cp.state_dim)
+    F, G = (np.asarray(m.metadata["target_model"][k]) for k in ("F", "G"))
+    Fcl = np.asarray(m.metadata["source_model"]["F"]) + np.asarray(m.metadata["source_model"]["G"]) @ pi.theta[:2].T
+    chi = m.chi_s
+    # on the reflected subspace, (F_T + G_T K_T) χ ≈ χ F_S^cl (up to what no action produces)
+    lhs, rhs = (F + G @ K) @ chi, chi @ Fcl
+    assert np.linalg.norm(lhs - rhs) < 0.1 * np.linalg.norm(rhs)
+    assert m.metadata["reflection_residual"] < 0.1

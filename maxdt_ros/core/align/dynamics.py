@@ -51,8 +51,8 @@ import numpy as np
 import scipy.linalg
 
 from . import AlignContext, Traces, register, with_defaults
-from ._linear import (LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std, state_std,
-                      unvec, vec)
+from ._linear import (PINV_RCOND, LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std,
+                      state_std, unvec, vec)
 
 DEFAULTS = {"mode": "auto", "select": "auto", "closed_loop": "traces", "rho": 100.0, "bias": True,
             "ridge": 1e-8, "scale": "start", "region": 2.0, "mu": 1e-4}
@@ -204,12 +204,16 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
         select == "lqr_ratio" else None
     if mode == "intertwine":
         H = _quad(lambda X: np.concatenate([(X @ Fs - Ft @ X).ravel(), (out_t @ X @ Gs).ravel()]), m_t, m_s)
-        # a_T = C a_S with C = G_T⁺ χ G_S (whitened), reported in raw units once χ̃ is known
-        meta["_action_map"] = (np.linalg.pinv(Gt), Gs, da_s, da_t)
+        # the whitened pieces of the action map C̃ = G̃_T⁺ χ̃ G̃_S (select="isometry" asks it to be one);
+        # the reported action map is C = G_T⁺ χ G_S of the returned χ, in raw units (align_dynamics)
+        action_pieces = (np.linalg.pinv(Gt), Gs, da_s, da_t)
+    else:
+        action_pieces = None
     xs = source.states / ds
     step = float(getattr(ss, "dt", 1.0) or 1.0)
     L = _sqrt_psd(step * np.einsum("nti,ntj->ij", xs[:, :-1], xs[:, :-1]) / xs.shape[0])  # ∫ x xᵀ dt
     L0 = _sqrt_psd(np.einsum("ni,nj->ij", xs[:, 0], xs[:, 0]) / xs.shape[0])  # E x₀ x₀ᵀ
+    Fcl_raw = Fcl
     if Fcl is not None:
         Fcl = Fcl * ds[None, :] / ds[:, None]
         meta["closed_loop"] = p["closed_loop"]
@@ -233,7 +237,8 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
             rho = float(p["rho"]) * np.trace(cost) / max(np.trace(H), 1e-300)
             H = cost + rho * H
     meta["select"] = select
-    return {"H": H, "B": B, "ds": ds, "dt": dt_, "mode": mode, "select": select, "meta": meta, "params": p}
+    return {"H": H, "B": B, "ds": ds, "dt": dt_, "mode": mode, "select": select, "meta": meta, "params": p,
+            "source_model": ms, "target_model": mt, "closed_loop": Fcl_raw, "action_pieces": action_pieces}
 
 
 def _isometry_maps(source: Traces, target: Traces, ctx: AlignContext, obj: dict) -> list:
@@ -248,17 +253,51 @@ def _isometry_maps(source: Traces, target: Traces, ctx: AlignContext, obj: dict)
     m_s, m_t = source.states.shape[2], target.states.shape[2]
     ds, dt_ = obj["ds"], obj["dt"]
     maps = [(np.diag(vec(np.outer(dt_ / start_std(target, ts), start_std(source, ss) / ds))), m_t, m_s)]
-    am = obj["meta"].get("_action_map")
+    am = obj.get("action_pieces")
     if am is not None:
         Gp, Gs, da_s, da_t = am
         lim_s = getattr(ss, "action_limit", None)
         lim_t = getattr(ts, "action_limit", None)
         lim_s = da_s if lim_s is None else np.asarray(lim_s, float)
         lim_t = da_t if lim_t is None else np.asarray(lim_t, float)
-        A = Gp / (da_t * lim_t)[:, None]  # Ĉ = L_T⁻¹ C L_S, C = D_a,T⁻¹ (G̃_T⁺ χ̃ G̃_S) D_a,S
-        Bm = Gs * (da_s * lim_s)[None, :]
+        # χ G_S = G_T C in raw units is χ̃ G̃_S = G̃_T C̃ with C = D_a,T C̃ D_a,S⁻¹ (G̃ = D⁻¹ G D_a), so
+        # Ĉ = L_T⁻¹ C L_S = (L_T⁻¹ D_a,T G̃_T⁺) χ̃ (G̃_S D_a,S⁻¹ L_S)
+        A = Gp * (da_t / lim_t)[:, None]
+        Bm = Gs * (lim_s / da_s)[None, :]
         maps.append((np.kron(Bm.T, A), A.shape[0], Bm.shape[1]))
     return maps
+
+
+def _model_dict(model: LinearModel) -> dict:
+    return {"F": model.F.tolist(), "G": None if model.G is None else model.G.tolist(), "b": model.b.tolist()}
+
+
+def _maps_of(chi: np.ndarray, obj: dict) -> dict:
+    """The metadata that hands π*_S over through the returned χ (raw units, the aligner's own fitted models).
+
+    ``target_model`` / ``source_model``: ``ds/dt ≈ F s + G a + b`` fitted to each domain's traces.
+    ``action_map`` (intertwine): C = G_T⁺ χ G_S (k_T × k_S), so that χ G_S ≈ G_T C: a_T = C a_S;
+    ``action_map_residual`` is ‖χ G_S − G_T C‖_F / ‖χ G_S‖_F.
+    ``reflection_gain`` (feasible): K_T = G_T⁺ (χ F_S^cl − F_T χ) χ⁺ (k_T × m_T), the gain with which
+    the fitted target model follows y = χ x of π*_S's closed loop ẋ = F_S^cl x, applied to target
+    states relative to the mapping's target offset (the goal); ``reflection_residual`` the part of
+    χ F_S^cl − F_T χ no action produces, relative to ‖χ F_S^cl‖_F.
+    """
+    ms, mt = obj["source_model"], obj["target_model"]
+    out: dict = {"target_model": _model_dict(mt), "source_model": _model_dict(ms)}
+    Gp = np.linalg.pinv(mt.G)
+    if obj["mode"] == "intertwine":
+        cg = chi @ ms.G
+        C = Gp @ cg
+        out["action_map"] = C.tolist()
+        out["action_map_residual"] = float(np.linalg.norm(cg - mt.G @ C) / max(np.linalg.norm(cg), 1e-300))
+    Fcl = obj.get("closed_loop")
+    if obj["mode"] == "feasible" and Fcl is not None:
+        D = chi @ Fcl - mt.F @ chi
+        out["reflection_gain"] = (Gp @ D @ np.linalg.pinv(chi, rcond=PINV_RCOND)).tolist()
+        out["reflection_residual"] = float(np.linalg.norm(D - mt.G @ (Gp @ D))
+                                           / max(np.linalg.norm(chi @ Fcl), 1e-300))
+    return out
 
 
 @register("dynamics")
@@ -272,17 +311,13 @@ def align_dynamics(source: Traces, target: Traces, params: dict, context: AlignC
         v, meta["isometry_iterations"] = _nearest_isometry(obj["H"], v, float(obj["params"]["mu"]),
                                                            _isometry_maps(source, target, context, obj))
     chi_w = unvec(v, m_t, m_s)
-    am = meta.pop("_action_map", None)
-    if am is not None:
-        Gp, Gs, da_s, da_t = am
-        C = Gp @ chi_w @ Gs
-        meta["action_map"] = ((C / da_t[:, None]) * da_s[None, :]).tolist()
     meta["eigenvalues"] = [float(x) for x in w[: min(6, len(w))]]
     chi = flip_sign(chi_w * dt_[:, None] / ds[None, :])  # back to raw units: χ = D_T χ̃ D_S⁻¹
     factor = 1.0
     if obj["params"]["scale"] == "start":
         chi, factor = fix_scale(chi, start_std(source, ss), start_std(target, ts))
     meta["scale_factor"] = float(factor)
+    meta.update(_maps_of(chi, obj))
     meta.update({"source_domain": getattr(ss, "name", "source"), "target_domain": getattr(ts, "name", "target"),
                  "n_source": int(source.states.shape[0] * source.states.shape[1]),
                  "n_target": int(target.states.shape[0] * target.states.shape[1]),
