@@ -24,6 +24,7 @@ from .pg import PGConfig, PGResult, Rollouts, evaluate, policy_gradient, rollout
 from .policy import LinearGaussianPolicy
 from .systems import System
 from .align import AlignContext, Traces, align as align_traces
+from .handover import action_map, fit_policy, mapped_policy, model_actions, reflection_gain
 
 __all__ = [
     "STREAMS",
@@ -43,7 +44,16 @@ __all__ = [
     "ideal_reflection",
     "reference_mapping",
     "DEFAULT_CURRICULA",
+    "INIT_STARTS",
+    "INIT_METHODS",
+    "mapped_policy",
+    "start_policy",
+    "initial_target_policy",
 ]
+
+#: where line 8 starts (``TransferConfig.init_start``) and how it gets θ_T⁽⁰⁾ (``init_method``)
+INIT_STARTS = ("random", "zero", "mapped", "source")
+INIT_METHODS = ("track", "fit", "fit_track", "none")
 
 #: the horizon curriculum each target system needs in line 8 (that of π*_S on the system)
 DEFAULT_CURRICULA = {
@@ -98,9 +108,22 @@ class TransferConfig:
         horizon only. An unstable target needs one, as π*_S does (:data:`DEFAULT_CURRICULA`,
         which the suite uses when a scenario names none): from a random θ over the full
         horizon, tracking even the target's own optimal trajectories does not stabilise a pole.
-    init_start : {"random", "zero"}
-        Where line 8 starts: the paper's random θ (default; the same θ for every row of a seed)
-        or θ = 0.
+    init_start : {"random", "zero", "mapped", "source"}
+        Where line 8 starts: the paper's random θ (default; the same θ for every row of a seed),
+        θ = 0, the mapped policy a_T = C · π*_S(χ_S⁺ s_T) (:func:`~maxdt_ros.core.handover.mapped_policy`,
+        C from :func:`~maxdt_ros.core.handover.action_map`), or π*_S as it is (equal dims only).
+    init_method : {"track", "fit", "fit_track", "none"}
+        How line 8 gets θ_T⁽⁰⁾ from its start: the paper's tracking PG on Eq. 8 (``track``);
+        ridge least squares on the reflected states and the actions that follow them (``fit``:
+        C applied to π*_S's actions, or the actions a target model fitted to the alignment traces
+        needs; the ideal reflection brings its own), then tracking PG from there (``fit_track``);
+        or the start itself (``none``: zero-shot).
+    candidates : tuple of str
+        Other starts (of ``INIT_STARTS``) to compare with θ_T⁽⁰⁾ on the m line-3 start states,
+        deterministically (m target episodes each, counted); the best is kept. E.g. ``[source]``
+        keeps π*_S where it already works better than the mapped policy.
+    fit_ridge : float
+        Relative ridge of ``fit`` (:func:`~maxdt_ros.core.handover.fit_policy`).
     improve : PGConfig
         Policy gradient on the target reward (lines 9-11); ``improve.rollouts`` is z_T.
     sigma : float
@@ -135,10 +158,21 @@ class TransferConfig:
     random_scale: float = 1.0
     aligner: dict = field(default_factory=lambda: {"name": "uma"})
     init_start: str = "random"
+    init_method: str = "track"
+    candidates: tuple[str, ...] = ()
+    fit_ridge: float = 1e-6
 
     def __post_init__(self) -> None:
-        if self.init_start not in ("random", "zero"):
-            raise ValueError(f"init_start: expected 'random' or 'zero', got {self.init_start!r}")
+        if self.init_start not in INIT_STARTS:
+            raise ValueError(f"init_start: expected one of {', '.join(INIT_STARTS)}, got {self.init_start!r}")
+        if self.init_method not in INIT_METHODS:
+            raise ValueError(f"init_method: expected one of {', '.join(INIT_METHODS)}, got {self.init_method!r}")
+        self.candidates = tuple(self.candidates)
+        bad = [c for c in self.candidates if c not in INIT_STARTS]
+        if bad:
+            raise ValueError(f"candidates: unknown start {bad[0]!r}; known: {', '.join(INIT_STARTS)}")
+        if not (np.isfinite(self.fit_ridge) and self.fit_ridge >= 0):
+            raise ValueError(f"fit_ridge must be >= 0, got {self.fit_ridge!r}")
         if isinstance(self.aligner, str):
             self.aligner = {"name": self.aligner}
         if not isinstance(self.aligner, dict) or not isinstance(self.aligner.get("name"), str):
@@ -187,8 +221,12 @@ class TransferResult:
     init: PGResult
     improve: PGResult | None
     start_states: np.ndarray  # (m, m_T)
-    reflected: np.ndarray  # (m, H+1, m_T)
+    reflected: np.ndarray | None  # (m, H+1, m_T); None where no reflection was needed (zero-shot)
     timings: dict = field(default_factory=dict)
+    #: target episodes spent, by phase: alignment traces, line 8 (tracking rollouts), selection
+    episodes: dict = field(default_factory=dict)
+    #: the start each candidate compared in the selection, and its return on the line-3 starts
+    selection: dict = field(default_factory=dict)
 
     @property
     def policy(self) -> LinearGaussianPolicy:
@@ -351,6 +389,113 @@ def initialise_target(target_env: BatchedEnv, source_env: BatchedEnv, source_pol
     return policy, history, reflected
 
 
+def start_policy(name: str, cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy,
+                 source_policy: LinearGaussianPolicy | None = None, mapping: InterStateMapping | None = None,
+                 source_system: System | None = None) -> LinearGaussianPolicy:
+    """The policy a start of :data:`INIT_STARTS` names (``random``, ``zero``, ``mapped``, ``source``).
+
+    ``mapped``: C · π*_S(χ_S⁺ s_T) with C = :func:`~maxdt_ros.core.handover.action_map`, else
+    the target gain the aligner reports for following its reflection; a mapping with neither
+    cannot be handed over this way (ValueError). ``source``: π*_S as it is, with the target's noise.
+    """
+    tsys = target_system
+    if name == "random":
+        return random_policy
+    if name == "zero":
+        return LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma, random_policy.features)
+    if source_policy is None:
+        raise ValueError(f"start {name!r} needs the source policy")
+    if name == "source":
+        if source_policy.theta.shape != random_policy.theta.shape:
+            raise ValueError(f"start 'source': pi*_S has shape {source_policy.theta.shape}, the target needs "
+                             f"{random_policy.theta.shape} (only tasks of equal dimensions can share a policy)")
+        return LinearGaussianPolicy(source_policy.theta, random_policy.sigma, source_policy.features)
+    if name != "mapped":
+        raise ValueError(f"unknown start {name!r}; known: {', '.join(INIT_STARTS)}")
+    if mapping is None:
+        raise ValueError("start 'mapped' needs a mapping")
+    C = action_map(mapping, source_system, tsys)
+    if C is not None:
+        return mapped_policy(source_policy, mapping, C, random_policy.sigma)
+    gain = reflection_gain(mapping)
+    if gain is not None:
+        return mapped_policy(source_policy, mapping, sigma=random_policy.sigma, gain=gain)
+    raise ValueError(f"start 'mapped': aligner {mapping.metadata.get('aligner', '?')!r} gives neither an action "
+                     f"map nor a reflection gain")
+
+
+def initial_policy(cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy,
+                   **kw) -> LinearGaussianPolicy:
+    """Where line 8 starts (``cfg.init_start``); ``kw``: see :func:`start_policy`."""
+    return start_policy(cfg.init_start, cfg, target_system, random_policy, **kw)
+
+
+def _reflection_actions(reflected, src, mapping, source_policy, ssys, tsys, target_traces):
+    """The target actions that follow the reflected trajectories (``fit``): C · π*_S's (saturated)
+    actions along the source rollouts, else what a target model fitted to ``target_traces`` needs."""
+    C = action_map(mapping, ssys, tsys) if mapping is not None else None
+    if C is not None and src is not None:
+        a_s = ssys.saturate(source_policy.mean(src[:, :-1].reshape(-1, src.shape[2])))
+        return (a_s @ C.T).reshape(src.shape[0], src.shape[1] - 1, -1)
+    if target_traces is None or getattr(target_traces, "actions", None) is None:
+        raise ValueError("init_method 'fit': no action map and no target traces with actions to fit a target model")
+    from .align._linear import fit_dynamics
+
+    model = fit_dynamics(_traces(target_traces), tsys, region=2.0)
+    return tsys.saturate(model_actions(reflected, model, tsys.dt).reshape(-1, tsys.action_dim)).reshape(
+        reflected.shape[0], reflected.shape[1] - 1, -1)
+
+
+def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source_policy: LinearGaussianPolicy,
+                          mapping: InterStateMapping, random_policy: LinearGaussianPolicy, cfg: TransferConfig,
+                          rng: np.random.Generator, start_states: np.ndarray, *, target_traces=None,
+                          reflected=None, callback=None, resume=None, checkpoint=None):
+    """Lines 3-8 in every configured form: θ_T⁽⁰⁾ from ``cfg.init_start`` by ``cfg.init_method``,
+    then the comparison with ``cfg.candidates``. One implementation for the suite and the graph.
+
+    ``reflected``: replaces lines 4-6 (an array, or a callable of the start states giving the
+    states or (states, actions): :func:`ideal_reflection`). Returns (θ_T⁽⁰⁾, the tracking
+    history (empty without tracking), the reflection or None, episodes spent {line8, select},
+    the selection {start: return}).
+    """
+    tsys, ssys = target_env.system, source_env.system
+    kw = dict(source_policy=source_policy, mapping=mapping, source_system=ssys)
+    start = initial_policy(cfg, tsys, random_policy, **kw)
+    method = cfg.init_method
+    hist = PGResult(policy=start.copy())
+    episodes = {"line8": 0, "select": 0}
+    ref_states = ref_actions = src = None
+    if reflected is not None:
+        r = reflected(start_states) if callable(reflected) else reflected
+        ref_states, ref_actions = r if isinstance(r, tuple) else (r, None)
+    if method in ("fit", "fit_track"):
+        if ref_states is None:
+            src, ref_states = reflect(mapping, source_env, source_policy, tsys.check_states(start_states), tsys.horizon)
+        if not np.all(np.isfinite(ref_states)):
+            raise ValueError("the reflected trajectories are not finite: the mapping sends source states out of range")
+        if ref_actions is None:
+            ref_actions = _reflection_actions(ref_states, src, mapping, source_policy, ssys, tsys, target_traces)
+        start = fit_policy(ref_states, ref_actions, random_policy.sigma, random_policy.features, cfg.fit_ridge)
+        hist = PGResult(policy=start.copy())
+    if method in ("track", "fit_track"):
+        start, hist, ref_states = initialise_target(target_env, source_env, source_policy, mapping, start, cfg, rng,
+                                                    start_states, callback, resume=resume, checkpoint=checkpoint,
+                                                    reflected=ref_states)
+        episodes["line8"] = len(hist.mean_returns) * cfg.m * cfg.init_repeats
+    theta0, selection = start, {}
+    if cfg.candidates:
+        starts = tsys.check_states(start_states)
+        selection[method if method != "none" else cfg.init_start] = evaluate(target_env, theta0, starts)
+        best = selection[next(iter(selection))]
+        for name in cfg.candidates:
+            pol = start_policy(name, cfg, tsys, random_policy, **kw)
+            selection[name] = j = evaluate(target_env, pol, starts)
+            if j > best:
+                theta0, best = pol, j
+        episodes["select"] = len(selection) * len(starts)
+    return theta0, hist, ref_states, episodes, selection
+
+
 def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: LinearGaussianPolicy,
               cfg: TransferConfig, seed: int, *, eval_starts: np.ndarray | None = None,
               improve: bool = True, mapping: InterStateMapping | None = None,
@@ -364,6 +509,8 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
     :class:`Rollouts`, e.g. read from a bag) replace the sampled alignment traces of line 1; the
     random streams are drawn the same either way. ``reflected`` replaces lines 4-6 (the ideal
     row: :func:`ideal_reflection`; ``mapping`` should then be given too and is only recorded).
+    Line 8 follows ``cfg.init_start``, ``cfg.init_method`` and ``cfg.candidates``
+    (:func:`initial_target_policy`); ``result.episodes`` counts the target episodes of each phase.
     """
     ssys, tsys = source_env.system, target_env.system
     if source_policy.action_dim != ssys.action_dim or not source_policy.state_dim_ok(ssys.state_dim):
@@ -373,6 +520,7 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
     random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma, rngs["random_init"],
                                                 cfg.random_scale)
     t0 = time.perf_counter()
+    traces_spent = 0
     if mapping is None:
         if source_states is None:
             source_states = sample_traces(source_env, source_policy, cfg.n_source, rngs["source_traces"],
@@ -380,6 +528,7 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
         if target_states is None:
             target_states = sample_traces(target_env, random_policy, cfg.n_target, rngs["target_traces"],
                                           cfg.target_trace_horizon)
+            traces_spent = cfg.n_target
         timings["traces"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         mapping = learn_mapping(source_states, target_states, cfg, ssys, tsys, source_policy)
@@ -387,11 +536,10 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
     starts = tsys.sample_start(rngs["start_states"], cfg.m)
     t2 = time.perf_counter()
     cb = (lambda it, res: progress("init", it, res)) if progress else None
-    if reflected is not None:
-        reflected = reflected(starts) if callable(reflected) else reflected
-    theta0, init_hist, reflected = initialise_target(target_env, source_env, source_policy, mapping,
-                                                     initial_policy(cfg, tsys, random_policy),
-                                                     cfg, rngs["init"], starts, cb, reflected=reflected)
+    theta0, init_hist, reflected, episodes, selection = initial_target_policy(
+        target_env, source_env, source_policy, mapping, random_policy, cfg, rngs["init"], starts,
+        target_traces=target_states, reflected=reflected, callback=cb)
+    episodes = {"traces": traces_spent, **episodes}
     timings["init"] = time.perf_counter() - t2
     improved = None
     if improve:
@@ -402,19 +550,12 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
         timings["improve"] = time.perf_counter() - t3
     timings["total"] = time.perf_counter() - t0
     return TransferResult(mapping=mapping, random_policy=random_policy, initial_policy=theta0, init=init_hist,
-                          improve=improved, start_states=starts, reflected=reflected, timings=timings)
-
-
-def initial_policy(cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy) -> LinearGaussianPolicy:
-    """Where line 8 starts (``cfg.init_start``): the seed's random θ or θ = 0."""
-    if cfg.init_start == "zero":
-        return LinearGaussianPolicy.zeros(target_system.state_dim, target_system.action_dim, cfg.sigma,
-                                          random_policy.features)
-    return random_policy
+                          improve=improved, start_states=starts, reflected=reflected, timings=timings,
+                          episodes=episodes, selection=selection)
 
 
 def ideal_reflection(target_env: BatchedEnv, sigma) -> Callable[[np.ndarray], np.ndarray]:
-    """The ideal row's "reflection": the target's own LQR trajectories from the given starts.
+    """The ideal row's "reflection": the target's own LQR trajectories (states, actions) from the given starts.
 
     No mapping can reflect better; Algorithm 1 with these in place of lines 4-6 bounds what any
     χ_S can give.
@@ -423,8 +564,9 @@ def ideal_reflection(target_env: BatchedEnv, sigma) -> Callable[[np.ndarray], np
 
     star = lqr_policy(target_env.system, sigma)
 
-    def fn(starts: np.ndarray) -> np.ndarray:
-        return rollout(target_env, star, starts, None, None).states
+    def fn(starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ro = rollout(target_env, star, starts, None, None)
+        return ro.states, target_env.system.saturate(ro.actions.reshape(-1, ro.actions.shape[2])).reshape(ro.actions.shape)
 
     return fn
 

@@ -32,11 +32,23 @@ __all__ = [
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "experiments"
-#: rows without a mapping (PG baselines), then the reference rows; aligner rows go between
-BASELINE_ROWS = ("random", "zero", "budget_matched", "control")
+#: rows without a mapping (PG baselines; ``source_as_is`` where the two tasks have equal dims),
+#: then the reference rows; the transfer, mapped and aligner rows go between
+BASELINE_ROWS = ("random", "zero", "budget_matched", "control", "source_as_is")
+#: the rows that use no source at all: the best of them per seed is what a transfer must beat
+NO_SOURCE_ROWS = ("random", "zero", "budget_matched")
 REFERENCE_ROWS = ("oracle", "ideal")
+#: the default transfer row (README: "transfer"): the scenario's ``transfer`` block with the
+#: ``default`` overrides below (chosen on dev seeds and dev task variants, README "The default transfer")
+DEFAULT_ROW = "transfer"
+#: the paper's configuration: UMA + line 8's tracking PG (the row of the ``uma`` aligner)
+PAPER_ROW = "paper"
+#: line 8 of the default row, unless a scenario's ``default:`` says otherwise
+DEFAULT_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": ["source"]}
+#: zero-shot hand-over (the mapped rows): π*_S through χ_S and the action map, no line-8 PG
+MAPPED_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": []}
 #: every row of a table, in order, for a scenario whose only aligner is the default ``uma``
-ROWS = BASELINE_ROWS + ("uma",) + REFERENCE_ROWS
+ROWS = BASELINE_ROWS + (DEFAULT_ROW, "mapped_uma", PAPER_ROW) + REFERENCE_ROWS
 #: rows whose θ_T⁽⁰⁾ comes from a mapping (compared with the control)
 SCENARIOS = ("sm_to_sm", "cp_to_cp", "3cp_to_3cp", "qr_to_qr", "sm_to_cp", "cp_to_3cp", "cp_to_qr",
              "cp_to_cp_remapped", "qr_to_qr_remapped")
@@ -98,13 +110,26 @@ class Scenario:
     mapping_files: dict[str, str] = field(default_factory=dict)
     #: the rows to run (default: every row)
     rows: list[str] | None = None
+    #: line-8 overrides of the default row (``transfer``): init_start, init_method, candidates, ...
+    default: dict[str, Any] = field(default_factory=lambda: dict(DEFAULT_LINE8))
+    #: the zero-shot rows ``mapped_<name>``: aligners (or ``oracle``) whose mapping hands π*_S over
+    mapped: list[str] | None = None
+
+    def same_dims(self) -> bool:
+        """The two tasks have equal state and action dims (π*_S can run on the target as it is)."""
+        s, t = self.source.build(), self.target.build()
+        return (s.state_dim, s.action_dim) == (t.state_dim, t.action_dim)
 
     def row_names(self) -> list[str]:
-        """The rows of this scenario's table, in order: baselines, aligners, references."""
+        """The rows of this scenario's table, in order: baselines, transfer, mapped, aligners, references."""
         if self.rows:
             return list(self.rows)
-        aligners = [self.transfer.aligner["name"]] + [a for a in self.aligners if a != self.transfer.aligner["name"]]
-        return list(BASELINE_ROWS) + aligners + list(self.mapping_files) + list(REFERENCE_ROWS)
+        default = self.transfer.aligner["name"]
+        aligners = [default] + [a for a in self.aligners if a != default]
+        mapped = self.mapped if self.mapped is not None else [default, "oracle"]
+        base = [r for r in BASELINE_ROWS if r != "source_as_is" or self.same_dims()]
+        return (base + [DEFAULT_ROW] + [f"mapped_{a}" for a in mapped] + [PAPER_ROW if a == "uma" else a for a in aligners]
+                + list(self.mapping_files) + list(REFERENCE_ROWS))
 
     def __post_init__(self) -> None:
         if isinstance(self.oracle, dict):
@@ -170,6 +195,10 @@ def load_scenario(name_or_path: str, quick: bool = False, overrides: dict | None
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     sc.transfer = line8_config(sc)
+    try:
+        row_config(sc, sc.transfer, DEFAULT_ROW)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{path}: default: {exc}") from None
     return sc
 
 
@@ -219,6 +248,24 @@ def line8_config(sc: Scenario) -> TransferConfig:
         return cfg
     h = DEFAULT_CURRICULA.get(sc.target.system, ())
     return replace(cfg, init_horizons=tuple(x for x in h if x <= sc.target.build().horizon))
+
+
+def row_config(sc: Scenario, cfg: TransferConfig, row: str) -> TransferConfig:
+    """The transfer config of a row that is not one of the paper's Algorithm 1 rows: the default
+    row (the scenario's ``default:`` line 8), the zero-shot ``mapped_*`` rows, ``source_as_is``
+    and ``ideal`` (the default row's way to θ_T⁽⁰⁾; with ``none`` there is nothing to hand over
+    and the ideal's known actions are fitted)."""
+    default = {**DEFAULT_LINE8, **(sc.default or {})}
+    if row == DEFAULT_ROW:
+        return replace(cfg, **default)
+    if row.startswith("mapped_"):
+        return replace(cfg, **MAPPED_LINE8)
+    if row == "source_as_is":
+        return replace(cfg, init_start="source", init_method="none", candidates=())
+    if row == "ideal":
+        return replace(cfg, init_method={"track": "track", "fit_track": "fit_track"}.get(default["init_method"], "fit"),
+                       candidates=())
+    return cfg
 
 
 def oracle_mapping(sc: Scenario, ssys: System, tsys: System):
@@ -329,31 +376,36 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
         rec["curve"] = [j_random] + rec["curve"]
         return rec
     kw: dict[str, Any] = {}
-    spent = line8_episodes
-    if row == "control":
+    base = row[len("mapped_"):] if row.startswith("mapped_") else row
+    cfg = row_config(sc, cfg, row)
+    if base in ("control", "source_as_is"):
         kw["mapping"] = null_mapping(ssys.state_dim, tsys.state_dim)
-    elif row == "oracle":
+    elif base == "oracle":
         kw["mapping"] = oracle_mapping(sc, ssys, tsys)
-    elif row in sc.mapping_files:
+    elif base in sc.mapping_files:
         from ..core.mapping import InterStateMapping
 
-        kw["mapping"] = InterStateMapping.load(sc.mapping_files[row])
-    elif row == "ideal":
+        kw["mapping"] = InterStateMapping.load(sc.mapping_files[base])
+    elif base == "ideal":
         kw["mapping"] = null_mapping(ssys.state_dim, tsys.state_dim)
         kw["reflected"] = ideal_reflection(tenv, cfg.sigma)
-    else:  # an aligner: the default one (``transfer``) or ``aligner:<name>``
-        name = _aligner_of(row, cfg)
-        run_cfg = cfg if name == cfg.aligner["name"] else replace(cfg, aligner={"name": name, **sc.aligners.get(name, {})})
+    else:  # an aligner: the default one (``transfer``), ``paper`` (uma) or another
+        name = cfg.aligner["name"] if base == DEFAULT_ROW else _aligner_of(base, cfg)
+        if name != cfg.aligner["name"]:
+            cfg = replace(cfg, aligner={"name": name, **sc.aligners.get(name, {})})
         kw.update(source_states=src_states, target_states=tgt_states)
-        spent += cfg.n_target if tgt_states is None else 0
-        cfg = run_cfg
     tr = run_maxdt(senv, tenv, pi_s, cfg, seed, eval_starts=eval_starts, **kw)
-    rec = _row_record(tenv, tr.improve.eval_returns, spent, z, eval_starts, tr.initial_policy, tr.improve.policy,
-                      {"tracking_cost_start": -tr.init.mean_returns[0], "tracking_cost_end": -tr.init.mean_returns[-1],
-                       "timings": tr.timings})
-    rec["episodes"] = [0] + rec["episodes"]
-    rec["curve"] = [j_random] + rec["curve"]
-    if row not in ("control", "ideal"):
+    spent = int(sum(tr.episodes.values()))
+    extra = {"timings": tr.timings, "episodes_by_phase": tr.episodes}
+    if tr.init.mean_returns:
+        extra.update(tracking_cost_start=-tr.init.mean_returns[0], tracking_cost_end=-tr.init.mean_returns[-1])
+    if tr.selection:
+        extra["selection"] = tr.selection
+    rec = _row_record(tenv, tr.improve.eval_returns, spent, z, eval_starts, tr.initial_policy, tr.improve.policy, extra)
+    if spent > 0:  # the random policy drew the alignment traces or started line 8
+        rec["episodes"] = [0] + rec["episodes"]
+        rec["curve"] = [j_random] + rec["curve"]
+    if row not in ("control", "ideal", "source_as_is"):
         m = tr.mapping
         ref = oracle_mapping(sc, ssys, tsys) if (sc.oracle is not None or sc.kind == "same_domain") else None
         rec["mapping"] = {"chi_s": m.chi_s.tolist(), "aligner": m.metadata.get("aligner"),
@@ -366,6 +418,8 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
 
 
 def _aligner_of(row: str, cfg: TransferConfig) -> str:
+    if row == PAPER_ROW:
+        return "uma"
     if row in aligner_names():
         return row
     raise ConfigError(f"unknown row {row!r}; rows: {', '.join(BASELINE_ROWS + REFERENCE_ROWS)}, or an aligner "
@@ -395,12 +449,14 @@ def summarise(sc: Scenario, runs: list[dict]) -> dict:
     out_rows, comparisons = {}, {}
     lcr0 = {}
     j0 = {}
+    e2x_by_row = {}
     for row in rows:
         recs = [r["rows"][row] for r in runs]
         start = np.array([x["curve"][x["episodes"].index(x["start_episodes"])] for x in recs])
         final = np.array([x["curve"][-1] for x in recs])
         e2x = [metrics.episodes_to_threshold(x["episodes"], x["curve"], 2.0 * j) for x, j in zip(recs, js)]
         lcr0[row] = metrics.log_cost_ratio(start, js)
+        e2x_by_row[row] = np.array([e for e, _ in e2x])
         j0[row] = start
         out_rows[row] = {
             "start": metrics.mean_ci(start), "final": metrics.mean_ci(final),
@@ -420,11 +476,18 @@ def summarise(sc: Scenario, runs: list[dict]) -> dict:
             out_rows[row]["cross_procrustes"] = metrics.mean_ci([m["cross_procrustes"] for m in maps])
         if any("timings" in x for x in recs):
             out_rows[row]["align_time"] = metrics.mean_ci([x.get("timings", {}).get("align", 0.0) for x in recs])
+    no_source = [r for r in NO_SOURCE_ROWS if r in rows]
+    best = np.min([e2x_by_row[r] for r in no_source], axis=0) if no_source else None
     if "control" in rows:
         for row in rows:
             if row in BASELINE_ROWS:
                 continue
             c = {"vs_control": metrics.paired_ci(lcr0["control"], lcr0[row])}
+            if best is not None:
+                # episodes to 2·J*: the best no-source row of each seed minus this row (> 0: saved)
+                c["vs_best_baseline"] = metrics.paired_ci(best, e2x_by_row[row])
+            if "source_as_is" in rows:
+                c["vs_source_as_is"] = metrics.paired_ci(lcr0[row], lcr0["source_as_is"])
             if "oracle" in rows:
                 rf = metrics.realised_fraction(j0[row], j0["control"], j0["oracle"])
                 c["realised_fraction"] = metrics.mean_ci(rf[np.isfinite(rf)]) if np.isfinite(rf).any() else \
@@ -433,6 +496,7 @@ def summarise(sc: Scenario, runs: list[dict]) -> dict:
     return {
         "kind": sc.kind, "source": sc.source.system, "target": sc.target.system, "seeds": len(runs),
         "j_star": float(js.mean()), "default_aligner": sc.transfer.aligner["name"],
+        "default_row": DEFAULT_ROW, "default_line8": {**DEFAULT_LINE8, **(sc.default or {})},
         "line8_curriculum": list(line8_config(sc).init_horizons), "rows": out_rows, "comparisons": comparisons,
         "failures": {row: sum(row in r["failures"] for r in runs) for row in rows},
     }
