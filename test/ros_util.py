@@ -110,7 +110,7 @@ class Graph:
         return got
 
     def latest_json(self, topic: str) -> dict | None:
-        """The last message of a latched std_msgs/String JSON topic (description, diagnostics)."""
+        """The last message of a latched std_msgs/String JSON topic (description, a node's ~/status)."""
         box = getattr(self, "_json_boxes", {})
         self._json_boxes = box
         if topic not in box:

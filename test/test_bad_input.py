@@ -18,7 +18,7 @@ HERE = Path(__file__).resolve().parent
 BAD_INPUT = [
     ("command with NaN/inf actions (over `command`)",
      "simulator rejects it (`command rejected: non-finite action nan at env 0, action 0`), logs it, counts "
-     "`rejected_commands` in `diagnostics`, integrates nothing, stays up; `RosEnv.step` refuses it before "
+     "`rejected_commands` in `~/status`, integrates nothing, stays up; `RosEnv.step` refuses it before "
      "sending (`non-finite`)",
      "test_ros_simulator.py::test_malformed_commands_are_rejected_and_node_stays_up, "
      "test_systems.py::test_non_finite_input_is_never_integrated"),
@@ -64,12 +64,12 @@ BAD_INPUT = [
      "test_bad_input.py::test_resume_of_a_folder_that_is_not_a_run"),
     ("alignment with too few points (core, and over `trajectories`)",
      "`X_source: needs at least k+1 = 5 points for k = 4 neighbours, got 2`; the alignment node logs "
-     "`alignment failed: ...`, sets `last_error` in `diagnostics`, stays up and aligns once enough arrive",
+     "`alignment failed: ...`, sets `last_error` in `~/status`, stays up and aligns once enough arrive",
      "test_uma.py::test_too_few_points, test_bad_input.py::test_nodes_that_get_bad_input_over_a_topic_stay_up"),
     ("a mapping with mismatched dims (core, and over `chi_s`)",
      "`states_target: expected shape (n, 8) or (8,), got (4,)`; the target learner ignores a χ_S of the wrong "
      "shape (`chi_S is 3x2 (target x source dims), expected 2x2 for mass_spring_damper <- mass_spring_damper`), "
-     "reports it in `diagnostics` and waits for another",
+     "reports it in `~/status` and waits for another",
      "test_mapping.py::test_dimension_mismatch_names_expected_and_got, "
      "test_bad_input.py::test_nodes_that_get_bad_input_over_a_topic_stay_up"),
     ("a corrupt bag (truncated, garbage, bad metadata.yaml)", "`<bag>: corrupt or unreadable bag: ...` (BagError); "
@@ -197,7 +197,7 @@ def test_nodes_that_get_bad_input_over_a_topic_stay_up(target_learner_graph):
     # 1. a χ_S for 3 target dims (the target has 2) on the learner's mapping topic
     pub = g.node.create_publisher(MappingMsg, "/alignment/chi_s", qos.LATCHED)
     pub.publish(mapping_to_msg(null_mapping(2, 3)))
-    d = g.wait_json("/target/diagnostics", lambda d: "mapping rejected" in d.get("last_error", ""), timeout=60,
+    d = g.wait_json("/target/learner/status", lambda d: "mapping rejected" in d.get("last_error", ""), timeout=60,
                     what="the target learner to reject the 3x2 mapping")
     assert "chi_S is 3x2 (target x source dims), expected 2x2 for mass_spring_damper <- mass_spring_damper" \
         in d["last_error"]
@@ -208,14 +208,14 @@ def test_nodes_that_get_bad_input_over_a_topic_stay_up(target_learner_graph):
     tpub = {s: g.node.create_publisher(TrajectoryBatch, f"/bad/{s}", qos.TRAJECTORIES) for s in ("source", "target")}
     for side in ("source", "target"):
         tpub[side].publish(trajectories_to_msg(src, domain=side, system=system.name))
-    d = g.wait_json("/alignment/diagnostics", lambda d: "alignment failed" in d.get("last_error", ""), timeout=60,
+    d = g.wait_json("/alignment/alignment/status", lambda d: "alignment failed" in d.get("last_error", ""), timeout=60,
                     what="the alignment node to fail on too few points")
     assert "needs at least k+1 = 5 points for k = 4 neighbours, got 2" in d["last_error"]
     # ... and it is still up: enough points (a newer batch on each side) give a mapping
     more = sample_traces(InProcessEnv(system), lqr_policy(system, 1.0), 1, np.random.default_rng(1), 20)
     for side in ("source", "target"):
         tpub[side].publish(trajectories_to_msg(more, domain=side, system=system.name, iteration=1))
-    g.wait_json("/alignment/diagnostics", lambda d: d["published"] == 1, timeout=60, what="a mapping after all")
+    g.wait_json("/alignment/alignment/status", lambda d: d["published"] == 1, timeout=60, what="a mapping after all")
     for key, proc in procs.items():
         assert proc.alive(), f"{key} died:\n{proc.log_text()[-2000:]}"
     log = procs["target_learner"].log_text()

@@ -156,8 +156,8 @@ def test_diagnostics_array_is_steady_and_follows_a_reset(graph):
 def test_freerun_diagnostics_count_steps(graph):
     g = graph
     g.start("simulator", namespace="/fs", parameters={"system": "mass_spring_damper", "mode": "freerun"})
-    d1 = g.wait_json("/fs/diagnostics", lambda d: d["steps"] > 0, timeout=30, what="steps > 0")
-    g.wait_json("/fs/diagnostics", lambda d: d["steps"] > d1["steps"], timeout=10, what="more steps")
+    d1 = g.wait_json("/fs/simulator/status", lambda d: d["steps"] > 0, timeout=30, what="steps > 0")
+    g.wait_json("/fs/simulator/status", lambda d: d["steps"] > d1["steps"], timeout=10, what="more steps")
 
 
 def _rotation(roll, pitch, yaw):

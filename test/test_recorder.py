@@ -343,11 +343,17 @@ def test_bad_parameters_are_named(graph, tmp_path):
         ({"output": str(tmp_path / "c"), "topics": ["/x"], "types": ["not a type"]}, 2, "not a message type name"),
         ({"output": str(tmp_path / "d"), "topics": ["/nobody/publishes"], "discovery_timeout": 0.5}, 1,
          "no publisher of /nobody/publishes appeared within discovery_timeout = 0.5 s"),
+        # the shared node runner (issue 19, item 4): misspelt names and use_sim_time are refused
+        ({"outptu": str(tmp_path / "e")}, 2, "parameter 'outptu': recorder has no such parameter; did you "
+         "mean 'output'?"),
+        ({"output": str(tmp_path / "f"), "exlcude": [".*/state"]}, 2, "did you mean 'exclude'?"),
+        ({"output": str(tmp_path / "g"), "use_sim_time": True}, 2, "parameter 'use_sim_time' = true"),
     ]
     procs = [(g.start("recorder", parameters=p, label=f"recorder_bad{i}"), rc, text) for i, (p, rc, text) in enumerate(cases)]
     for proc, rc, text in procs:
         got = proc.proc.wait(timeout=60)
         proc.close_log()
         assert got == rc and text in proc.log_text(), proc.log_text(3000)
-    assert not (tmp_path / "a").exists()  # nothing left behind by a recorder that did not start
+    for name in "aefg":  # nothing left behind by a recorder that did not start
+        assert not (tmp_path / name).exists(), name
     assert bags.bag_info(tmp_path / "d")["messages"] == 0  # failed discovery: an empty, valid bag

@@ -75,7 +75,7 @@ def test_published_chi_s_equals_the_cores_and_realigns_on_a_newer_batch(graph):
     tpub.publish(trajectories_to_msg(tgt2, domain="target", system=tsys.name, state_names=names, iteration=1))
     g.wait_until(lambda: len(got) >= 2, 60, "a second mapping after the newer target batch")
     assert np.array_equal(msg_to_mapping(got[-1]).chi_s, expected2.chi_s)
-    d = g.wait_json("/al/diagnostics", lambda d: d["published"] == 2)
+    d = g.wait_json("/al/alignment/status", lambda d: d["published"] == 2)
     assert d["target_iteration"] == 1 and d["source_traces"] == 6
 
 
@@ -133,7 +133,7 @@ def test_alignment_node_publishes_a_given_mapping_file(graph, tmp_path):
         "output_topic": "/alf/chi_s", "mapping_file": str(tmp_path / "oracle.npz"), "exit_after": 0})
     msg = g.wait_until(lambda: got[-1] if got else None, 60, "the given mapping on /alf/chi_s")
     assert msg.aligner == "oracle" and msg_to_mapping(msg) == m
-    d = g.wait_json("/alf/diagnostics", lambda d: d["published"] == 1)
+    d = g.wait_json("/alf/alignment/status", lambda d: d["published"] == 1)
     assert d["source_traces"] == 0  # nothing aligned, nothing subscribed
 
 

@@ -108,7 +108,7 @@ def test_reset_semantics(module_graph, cp_env):
     bad = reset_request(np.zeros((2, 3)), 99)
     resp = g.call(client, bad)
     assert not resp.success and "expected 4" in resp.message
-    g.wait_json("/cp/diagnostics", lambda d: d["rejected_resets"] >= 1, what="rejected_resets >= 1")
+    g.wait_json("/cp/simulator/status", lambda d: d["rejected_resets"] >= 1, what="rejected_resets >= 1")
     assert np.array_equal(cp_env.reset(s1), s1)
 
 
@@ -116,7 +116,7 @@ def test_malformed_commands_are_rejected_and_node_stays_up(module_graph, cart_po
     g = module_graph
     pub = g.node.create_publisher(CommandBatch, "/cp/command", qos.COMMAND)
     g.wait_until(lambda: pub.get_subscription_count() >= 1, 10, "the simulator to subscribe /cp/command")
-    before = g.wait_json("/cp/diagnostics", lambda d: True)["rejected_commands"]
+    before = g.wait_json("/cp/simulator/status", lambda d: True)["rejected_commands"]
     system = _system()
     cp_env.reset(system.sample_start(np.random.default_rng(2), 2))
     cp_env.step(np.zeros((2, 1)))
@@ -142,7 +142,7 @@ def test_malformed_commands_are_rejected_and_node_stays_up(module_graph, cart_po
     ]
     for _, m in bad:
         pub.publish(m)
-    d = g.wait_json("/cp/diagnostics", lambda d: d["rejected_commands"] >= before + len(bad), timeout=10,
+    d = g.wait_json("/cp/simulator/status", lambda d: d["rejected_commands"] >= before + len(bad), timeout=10,
                     what=f"{len(bad)} more rejected commands")
     assert d["rejected_commands"] == before + len(bad)
     assert d["step"] == step and d["episode_id"] == ep  # nothing was applied
@@ -192,7 +192,7 @@ def test_freerun_mode_holds_the_last_command_and_publishes_joint_states(graph):
                  "the held force to move both masses")
     assert joints[-1].effort[0] == 5.0
     pub.publish(Float64MultiArray(data=[1.0, 2.0, 3.0]))  # neither k nor n*k values
-    g.wait_json("/fr/diagnostics", lambda d: d["rejected_commands"] == 1, what="the free-run rejection")
+    g.wait_json("/fr/simulator/status", lambda d: d["rejected_commands"] == 1, what="the free-run rejection")
 
 
 def test_quadrotor_publishes_imu(graph):

@@ -6,8 +6,9 @@ node to change it", which ``ros2 param describe`` shows), reads them once and va
 wrong value raises :class:`ParameterError` naming the parameter, the value and what was expected.
 :func:`help_text` renders the same specs for ``--help``.
 
-Two checks make the nodes behave as ROS users expect (both run by
-:func:`maxdt_ros.ros.nodes.run_node` once a node is built):
+Two checks make the nodes behave as ROS users expect (:func:`check_parameters` runs both; a node
+calls it as soon as it has declared its parameters, before it logs or publishes anything, and
+:func:`maxdt_ros.ros.nodes.run_node` runs it on a built node that did not):
 
 * :func:`refuse_undeclared`: a parameter given on the command line or in a params file that the
   node never declared is an error naming the closest declared name (``-p sytem:=quadrotor`` would
@@ -25,7 +26,8 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ["ParameterError", "Param", "declare_and_read", "help_text", "positive", "nonnegative", "one_of",
-           "READ_ONLY_NOTE", "closest_name", "refuse_undeclared", "refuse_sim_time", "expand_path"]
+           "READ_ONLY_NOTE", "closest_name", "refuse_undeclared", "refuse_sim_time", "check_parameters",
+           "parameters_checked", "expand_path"]
 
 #: appended to every read-only parameter's description (``ros2 param describe`` shows it)
 READ_ONLY_NOTE = "read-only: set at start-up (-p or --params-file); restart the node to change it"
@@ -130,13 +132,25 @@ def declare_and_read(node, specs: Sequence[Param]) -> dict[str, Any]:
         given = (getattr(node, "_parameter_overrides", None) or {}).get(spec.name)
         null = spec.default is None and given is not None and given.value in _NULLS
         param = node.declare_parameter(spec.name, spec.default, desc, ignore_override=null)
-        value = _coerce(spec, param.value)
-        if value is not None and spec.check is not None:
-            problem = spec.check(value)
-            if problem:
-                raise ParameterError(f"parameter '{spec.name}' = {value!r}: {problem}")
+        try:
+            value = _coerce(spec, param.value)
+            if value is not None and spec.check is not None:
+                problem = spec.check(value)
+                if problem:
+                    raise ParameterError(f"parameter '{spec.name}' = {value!r}: {problem}")
+        except ParameterError:
+            _refuse_misspelling_of(node, spec.name)  # `-p scenaro:=x`: say that, not "scenario is unset"
+            raise
         out[spec.name] = value
     return out
+
+
+def _refuse_misspelling_of(node, name: str) -> None:
+    """Raise the unknown-name error of an override that looks like a misspelling of ``name``."""
+    overrides = getattr(node, "_parameter_overrides", None) or {}
+    declared = set(node._parameters)
+    if any(k not in declared and closest_name(k, [name]) == name for k in overrides):
+        refuse_undeclared(node)
 
 
 def help_text(prog: str, summary: str, specs: Sequence[Param], extra: str = "") -> str:
@@ -199,6 +213,20 @@ def refuse_sim_time(node) -> None:
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
+
+
+def check_parameters(node) -> None:
+    """:func:`refuse_undeclared` and :func:`refuse_sim_time`, once per node: call it right after
+    the last ``declare_parameter``, so a node refusing a parameter has not yet said it started."""
+    if parameters_checked(node):
+        return
+    refuse_undeclared(node)
+    refuse_sim_time(node)
+    node._maxdt_parameters_checked = True
+
+
+def parameters_checked(node) -> bool:
+    return bool(getattr(node, "_maxdt_parameters_checked", False))
 
 
 def expand_path(template: str, *, node: str = "", role: str = "") -> str:

@@ -20,7 +20,7 @@ STATE = _reliable(10)
 COMMAND = _reliable(10)
 #: free-run commands (std_msgs/Float64MultiArray, the ros2_control forward-command convention)
 FREERUN_COMMAND = _reliable(10)
-#: latched: the last message reaches late joiners (mapping, policy, diagnostics, description)
+#: latched: the last message reaches late joiners (mapping, policy, ~/status, description)
 LATCHED = _reliable(1, latched=True)
 #: trajectory batches, kept for late joiners (an alignment node or recorder that starts after the
 #: learner published still gets them); receivers de-duplicate

@@ -389,7 +389,7 @@ class RosEnv:
             if now >= deadline:
                 raise SimulatorTimeout(f"{self._where()} did not answer command step {self._step} of episode "
                                        f"{episode} within {self.timeout:g} s (the simulator logs and counts rejected "
-                                       f"commands in its diagnostics topic)")
+                                       f"commands in its ~/status topic)")
             if now >= next_retransmit:
                 self._check_restart()
                 self._pub.publish(self._cmd)

@@ -10,6 +10,11 @@ starting ROS; ``rclpy.init``; build the node; refuse parameters it does not decl
 closest declared one) and ``use_sim_time`` (see :mod:`maxdt_ros.ros.params`); run it; on SIGINT (once or twice) or SIGTERM destroy
 the node and shut down cleanly; a bad parameter prints one clear line and exits 2; any other
 failure is logged with its traceback and exits 1.
+
+:data:`STATUS_TOPIC` is every node's JSON status (std_msgs/String, latched), made by
+:func:`status_publisher`: a private name (``<namespace>/<node>/status``), so that in the root
+namespace it never lands on ``/diagnostics``, which is diagnostic_msgs/DiagnosticArray only (the
+ROS tools' topic; a relative ``diagnostics`` there resolves to it and clashes).
 """
 
 from __future__ import annotations
@@ -20,11 +25,24 @@ import sys
 import traceback
 from typing import Callable
 
-__all__ = ["run_node", "critical", "signal_received", "BackgroundSpin", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER"]
+__all__ = ["run_node", "critical", "signal_received", "BackgroundSpin", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER",
+           "STATUS_TOPIC", "status_publisher"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_PARAMETER = 2
+
+#: every node's JSON status (std_msgs/String, latched): private, never ``/diagnostics``
+STATUS_TOPIC = "~/status"
+
+
+def status_publisher(node):
+    """The node's latched std_msgs/String publisher on :data:`STATUS_TOPIC`."""
+    from std_msgs.msg import String
+
+    from .. import qos
+
+    return node.create_publisher(String, STATUS_TOPIC, qos.LATCHED)
 
 
 class BackgroundSpin:
@@ -101,6 +119,26 @@ class _DeferredSignals:
 _DEFERRED = _DeferredSignals()
 
 
+class _StopSignals:
+    """SIGINT and SIGTERM set an event (``run_node(..., stop_event=event)``) instead of raising:
+    the node's ``run()`` returns once it sees it, and its ``close()`` then runs with both signals
+    ignored (the recorder drains what was delivered and closes its bag)."""
+
+    def __init__(self) -> None:
+        self.event = None
+
+    def install(self, event) -> None:
+        self.event = event
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002 - runs in the main thread
+        self.event.set()
+
+
+_STOP = _StopSignals()
+
+
 def critical():
     """``with critical(): ...``: SIGINT/SIGTERM wait until the block is done (see _DeferredSignals)."""
     return _DEFERRED
@@ -117,7 +155,7 @@ def _ignore_further_interrupts() -> None:
     """A second Ctrl-C during the (short) clean-up must not turn into a traceback."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        if signal.getsignal(signal.SIGTERM) == _DEFERRED._handler:
+        if signal.getsignal(signal.SIGTERM) in (_DEFERRED._handler, _STOP._handler):
             signal.signal(signal.SIGTERM, signal.SIG_IGN)
     except (ValueError, OSError):  # not the main thread
         pass
@@ -137,11 +175,13 @@ def _quiet_unraisable() -> None:
 
 
 def run_node(factory: Callable[[], object], args: list[str] | None = None, *, prog: str,
-             help_text: Callable[[], str] | None = None, deferred_signals: bool = False) -> int:
+             help_text: Callable[[], str] | None = None, deferred_signals: bool = False,
+             stop_event=None) -> int:
     """Run the node ``factory()`` builds until it finishes or is interrupted; return the exit code.
 
     The node must have ``run()`` (block until done; KeyboardInterrupt/ExternalShutdownException
-    end it) and ``destroy_node()``.
+    end it) and ``destroy_node()``. ``stop_event`` (a threading.Event): SIGINT/SIGTERM set it and
+    raise nothing (see _StopSignals); a ``close()`` that fails then makes the exit code 1.
     """
     argv = sys.argv[1:] if args is None else list(args)
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
@@ -157,17 +197,20 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     import rclpy.node
     from rclpy.executors import ExternalShutdownException
 
-    from ..params import ParameterError, refuse_sim_time, refuse_undeclared
+    from ..params import ParameterError, check_parameters
 
-    if not _init_ros(prog, argv, deferred_signals):
+    if not _init_ros(prog, argv, own_signal_handlers=deferred_signals or stop_event is not None):
         return EXIT_BAD_PARAMETER
+    if stop_event is not None:
+        _STOP.install(stop_event)
+    elif deferred_signals:
+        _DEFERRED.install()
     node = None
     rc = EXIT_OK
     try:
         node = factory()
         if isinstance(node, rclpy.node.Node):  # (run_node also runs plain objects with run())
-            refuse_undeclared(node)
-            refuse_sim_time(node)
+            check_parameters(node)  # (a no-op for a node that checked them itself, before its first log)
         result = node.run()
         rc = int(result or 0)
     except (KeyboardInterrupt, ExternalShutdownException) as exc:
@@ -184,21 +227,23 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
         rc = _failure(prog, exc, started=node is not None)
     finally:
         _ignore_further_interrupts()
-        _destroy(node)
+        close_error = _destroy(node)
+    if close_error is not None and stop_event is not None:
+        print(f"{prog}: error while closing: {type(close_error).__name__}: {close_error}", file=sys.stderr, flush=True)
+        rc = rc or EXIT_FAILED
     return rc
 
 
-def _init_ros(prog: str, argv: list[str], deferred_signals: bool) -> bool:
-    """``rclpy.init`` with the node's arguments (and, deferred, without rclpy's signal handlers);
-    False (said on stderr) when rcl refuses the arguments."""
+def _init_ros(prog: str, argv: list[str], own_signal_handlers: bool) -> bool:
+    """``rclpy.init`` with the node's arguments (and, with ``own_signal_handlers``, without
+    rclpy's signal handlers); False (said on stderr) when rcl refuses the arguments."""
     import rclpy
 
     try:
-        if deferred_signals:
+        if own_signal_handlers:
             from rclpy.signals import SignalHandlerOptions
 
             rclpy.init(args=[prog] + argv, signal_handler_options=SignalHandlerOptions.NO)
-            _DEFERRED.install()
         else:
             rclpy.init(args=[prog] + argv)
     except Exception as exc:  # noqa: BLE001 - rcl refuses the arguments (e.g. a malformed -p or params file)
@@ -235,15 +280,20 @@ def _failure(prog: str, exc: BaseException, *, started: bool) -> int:
     return EXIT_FAILED
 
 
-def _destroy(node) -> None:
-    """Close and destroy the node (if built), then shut ROS down; the context may already be gone."""
+def _destroy(node) -> Exception | None:
+    """Close and destroy the node (if built), then shut ROS down; the context may already be gone.
+    Returns what ``close()`` raised (None: nothing)."""
     import rclpy
 
+    close_error = None
     if node is not None:
         try:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+        except Exception as exc:  # noqa: BLE001 - the context may already be gone
+            close_error = exc
+        try:
             node.destroy_node()
         except Exception:  # noqa: BLE001 - the context may already be gone
             pass
@@ -251,3 +301,4 @@ def _destroy(node) -> None:
         rclpy.try_shutdown()
     except Exception:  # noqa: BLE001
         pass
+    return close_error

@@ -6,7 +6,7 @@ Topics (names are parameters)::
     target_topic   maxdt_interfaces/TrajectoryBatch  in   default /target/trajectories
     output_topic   maxdt_interfaces/InterStateMapping out latched (reliable, transient local, depth 1),
                                                           default /alignment/chi_s
-    diagnostics    std_msgs/String (JSON)            out  latched: traces held per domain, alignments done
+    ~/status       std_msgs/String (JSON)            out  latched: traces held per domain, alignments done
 
 **From bags** (offline Phase I): ``source_bag`` / ``target_bag`` name a rosbag2 bag (or a run
 folder: its ``bag`` and ``bag.resume<N>`` read as one, exact copies once) whose TrajectoryBatch
@@ -50,8 +50,8 @@ from ...core.systems import make_system, system_names
 from ...core.transfer import learn_mapping
 from .. import qos
 from ..convert import ConversionError, mapping_to_msg, msg_to_trajectories
-from ..params import ParameterError, declare_and_read, help_text
-from . import run_node
+from ..params import ParameterError, check_parameters, declare_and_read, help_text
+from . import run_node, status_publisher
 from .alignment_params import NODE_NAME, PARAMETERS, SUMMARY
 
 
@@ -148,6 +148,7 @@ class AlignmentNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         p = declare_and_read(self, PARAMETERS)
+        check_parameters(self)
         for key in ("source_system", "target_system"):
             if p[key] and p[key] not in system_names():
                 raise ParameterError(f"parameter '{key}' = {p[key]!r}: unknown system; known: "
@@ -182,7 +183,7 @@ class AlignmentNode(Node):
         self.rejected = 0
         self.started = time.monotonic()
         self._pub = self.create_publisher(MappingMsg, p["output_topic"], qos.LATCHED)
-        self._diag = self.create_publisher(String, "diagnostics", qos.LATCHED)
+        self._diag = status_publisher(self)
         if self.given is not None:
             self._pub.publish(mapping_to_msg(self.given, stamp=self.get_clock().now().to_msg()))
             self.published = 1

@@ -22,7 +22,7 @@ the graph gives the in-process numbers. Outputs (relative to the namespace): ``t
 (TrajectoryBatch: the alignment traces), ``rollouts`` (TrajectoryBatch: the rollouts every update
 learned from, role ``<role>/<phase>``, published once the iteration is complete), ``policy``
 (PolicyParameters, latched, after every update), ``progress`` (LearningProgress, one per
-iteration), ``diagnostics`` (JSON, latched: phase, simulators' round trips, recoveries) and, with
+iteration), ``~/status`` (JSON, latched: phase, simulators' round trips, recoveries) and, with
 ``results_file``, a JSON file with the whole history (θ sequence, returns, ...).
 
 Parallel workers: ``simulators`` (and ``source_simulators``) list K simulator namespaces; each
@@ -60,10 +60,10 @@ from ...core.env import SplitEnv
 from ...core.pg import PGResult, policy_gradient
 from .. import qos
 from ..convert import policy_to_msg, progress_to_msg, trajectories_to_msg
-from ..params import ParameterError, declare_and_read, expand_path, help_text
+from ..params import ParameterError, check_parameters, declare_and_read, expand_path, help_text
 from ..ros_env import RosEnv
 from ..waitset import Waiter
-from . import BackgroundSpin, critical, run_node, signal_received
+from . import BackgroundSpin, critical, run_node, signal_received, status_publisher
 from .learner_params import DEFAULT_SIMULATOR, NODE_NAME, PARAMETERS, SUMMARY
 from .learner_roles import ROLES
 
@@ -103,6 +103,7 @@ class LearnerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         p = declare_and_read(self, PARAMETERS)
+        check_parameters(self)
         # {role}, {time}, {pid}, {node}: one params file, a results file per run and user
         p["results_file"] = expand_path(p["results_file"], node=self.get_fully_qualified_name(), role=p["role"])
         self.p = p
@@ -132,7 +133,7 @@ class LearnerNode(Node):
                                             "iterations": self._checkpoint_iterations()}
         self._policy_pub = self.create_publisher(PolicyParameters, "policy", qos.LATCHED)
         self._progress_pub = self.create_publisher(LearningProgress, "progress", qos.PROGRESS)
-        self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
+        self._diag_pub = status_publisher(self)
         self.task = ROLES[self.role](self)  # what this role does (learner_roles); the target role subscribes here
         self._spin = None  # the executor thread of run()
         self._held = None  # an open critical section (publish, then checkpoint) of the tracking phase

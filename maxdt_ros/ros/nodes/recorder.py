@@ -41,19 +41,16 @@ from __future__ import annotations
 import importlib
 import json
 import os
-import signal
 import sys
 import threading
 import time
-import traceback
 
-import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from ...bags import BagError, BagWriter, make_qos, make_typestore, normalize_type
-from ..params import ParameterError, declare_and_read, help_text
+from ..params import ParameterError, check_parameters, declare_and_read, help_text
+from . import run_node
 from .recorder_params import EXTRA_HELP, NODE_NAME, PARAMETERS, SUMMARY
 
 
@@ -94,6 +91,7 @@ class RecorderNode(Node):
         super().__init__(NODE_NAME)
         self.stop = stop or threading.Event()
         p = declare_and_read(self, PARAMETERS)
+        check_parameters(self)  # unknown names and use_sim_time: refused before anything is created
         self.drain_wait = p["drain_wait_publishers"]
         topics = [t for t in (p["topics"] or []) if t.strip()]
         types = [normalize_type(t) for t in (p["types"] or []) if t.strip()]
@@ -384,53 +382,15 @@ class RecorderNode(Node):
 
 
 def main(args=None) -> int:
-    """``ros2 run maxdt_ros recorder [--ros-args ...]``: record until SIGINT/SIGTERM."""
-    argv = sys.argv[1:] if args is None else list(args)
-    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
-    plain = argv[: len(argv) - len(ros_args)]
-    if any(a in ("-h", "--help") for a in plain):
-        print(help_text(NODE_NAME, SUMMARY, PARAMETERS, EXTRA_HELP))
-        return 0
+    """``ros2 run maxdt_ros recorder [--ros-args ...]``: record until SIGINT/SIGTERM.
 
-    from ..params import ParameterError
-
+    The shared runner (:func:`maxdt_ros.ros.nodes.run_node`): unknown parameter names and
+    ``use_sim_time`` are refused (exit 2), as for every node. rclpy's own signal handlers would shut
+    the context down at once, losing what is still queued: SIGINT/SIGTERM only set ``stop``, so the
+    node drains and closes the bag first (in ``close()``)."""
     stop = threading.Event()
-
-    def on_signal(signum, frame):  # noqa: ARG001 - runs in the main thread between spins
-        stop.set()
-
-    # rclpy's own handlers would shut the context down at once, losing what is still queued:
-    # ours only ask the loop to stop, so the node drains and closes the bag first
-    rclpy.init(args=[NODE_NAME] + argv, signal_handler_options=SignalHandlerOptions.NO)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, on_signal)
-    node, rc = None, 0
-    try:
-        node = RecorderNode(stop)
-        rc = node.run()
-    except ParameterError as exc:
-        print(f"{NODE_NAME}: error: {exc}", file=sys.stderr, flush=True)
-        rc = 2
-    except Exception as exc:  # noqa: BLE001 - say why, close what there is, exit non-zero
-        print(f"{NODE_NAME}: error: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-        if os.environ.get("MAXDT_TRACEBACK", "1") != "0":
-            traceback.print_exc()
-        rc = 1
-    finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)  # a second signal must not break the close
-        if node is not None:
-            try:
-                node.close()
-            except Exception as exc:  # noqa: BLE001
-                print(f"{NODE_NAME}: error while closing the bag: {exc}", file=sys.stderr, flush=True)
-                rc = rc or 1
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001
-                pass
-        rclpy.try_shutdown()
-    return rc
+    return run_node(lambda: RecorderNode(stop), args, prog=NODE_NAME, stop_event=stop,
+                    help_text=lambda: help_text(NODE_NAME, SUMMARY, PARAMETERS, EXTRA_HELP))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ Topics and services (relative to the node's namespace)::
     joint_states  sensor_msgs/JointState          out  env 0 (sensor-data QoS, at most joint_states_rate Hz)
     imu           sensor_msgs/Imu                 out  instead of joint_states for the quadrotor
     description   std_msgs/String (JSON)          out  latched: system, names, parameters, dt, ..., instance
-    diagnostics   std_msgs/String (JSON)          out  latched: counters (rejected_commands, ...), last error
+    ~/status      std_msgs/String (JSON)          out  latched: counters (rejected_commands, ...), last error
+                                                       (``<ns>/simulator/status``: private, see STATUS_TOPIC)
     /diagnostics  diagnostic_msgs/DiagnosticArray out  the same as one DiagnosticStatus (the ROS tools'
                                                        topic: rqt_robot_monitor, Foxglove); both at
                                                        ``diagnostics_rate`` Hz and at once on a change
@@ -29,7 +30,7 @@ dimension, it holds n*k finite values; then the batch advances one ``dt`` with t
 ``System.step`` and the new StateBatch (step + 1) is published. A repeat of the last applied
 command (same episode, step and actions) re-publishes the last state without integrating (so a
 client may retransmit after a lost first message). Anything else is rejected: an error is logged,
-``rejected_commands`` in ``diagnostics`` goes up, and the node keeps running.
+``rejected_commands`` in ``~/status`` goes up, and the node keeps running.
 
 Parameters: ``params.<name>`` (the physical parameters) change at run time (``ros2 param set``):
 the new value is validated by building the system with it (a bad one is refused with the reason)
@@ -66,9 +67,9 @@ from maxdt_interfaces.srv import Reset
 from ...core.systems import SYSTEMS, make_system, system_names
 from .. import qos
 from ..convert import ConversionError, request_to_states, states_to_msg
-from ..params import ParameterError, declare_and_read, help_text
+from ..params import ParameterError, check_parameters, declare_and_read, help_text
 from ..waitset import ManualCallbackGroup, Waiter
-from . import BackgroundSpin, run_node
+from . import BackgroundSpin, run_node, status_publisher
 from .simulator_params import EXTRA_HELP, NODE_NAME, PARAMETERS, RUNTIME_NOTE, SUMMARY, SYSTEM_DEFAULTS
 
 
@@ -186,6 +187,7 @@ class SimulatorNode(Node):
                  if spec.name in SYSTEM_DEFAULTS else spec for spec in PARAMETERS[1:]]
         p.update(declare_and_read(self, specs))
         overrides = self._physical_parameters(p["system"])
+        check_parameters(self)  # every name declared: refuse unknown ones before anything is said
         try:
             self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
         except ValueError as exc:
@@ -202,7 +204,7 @@ class SimulatorNode(Node):
         hot = ManualCallbackGroup() if self.mode == "lockstep" else None
         self._state_pub = self.create_publisher(StateBatch, "state", qos.STATE)
         self._desc_pub = self.create_publisher(String, "description", qos.LATCHED)
-        self._diag_pub = self.create_publisher(String, "diagnostics", qos.LATCHED)
+        self._diag_pub = status_publisher(self)  # ~/status: never /diagnostics (the array's)
         self._diag_array_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_lock = threading.Lock()
         self._last_reject_time = -math.inf
@@ -339,7 +341,7 @@ class SimulatorNode(Node):
         }
 
     def _publish_diagnostics(self) -> None:
-        """The ``diagnostics`` JSON and one DiagnosticStatus on ``/diagnostics`` (level WARN
+        """The ``~/status`` JSON and one DiagnosticStatus on ``/diagnostics`` (level WARN
         for 5 s after a rejection, else OK; every counter as a KeyValue)."""
         with self._diag_lock:
             d = self.diagnostics()

@@ -29,7 +29,7 @@ PARAMETERS = [
     Param("joint_states_rate", 50.0, "float", "lock-step: at most this many joint_states/imu messages per "
           "second (0: none); free-run publishes one per tick", nonnegative),
     Param("frame_id", "", "str", "header.frame_id of the published messages"),
-    Param("diagnostics_rate", 1.0, "float", "diagnostics (JSON) and /diagnostics (DiagnosticArray) are published "
+    Param("diagnostics_rate", 1.0, "float", "~/status (JSON) and /diagnostics (DiagnosticArray) are published "
           "this often, and at once on a reset or a rejection", positive),
 ]
 
