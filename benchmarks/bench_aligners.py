@@ -54,6 +54,9 @@ ALIGNERS = {
     "dynamics_iso_mu1e-3": {"name": "dynamics", "select": "isometry", "mu": 1e-3},
     "dynamics_iso_mu1e-5": {"name": "dynamics", "select": "isometry", "mu": 1e-5},
     "dynamics_feasible_iso": {"name": "dynamics", "mode": "feasible", "select": "isometry"},
+    # range G_T with every numerical input direction (the quadrotor's noisy collective thrust too)
+    "dynamics_grcond_none": {"name": "dynamics", "g_rcond": "none"},
+    "dynamics_grcond_all": {"name": "dynamics", "g_rcond": "all"},
     "dynamics_global": {"name": "dynamics", "region": None},
     "dynamics_r1": {"name": "dynamics", "region": 1.0},
     "dynamics_r3": {"name": "dynamics", "region": 3.0},
@@ -156,13 +159,17 @@ def main(argv=None) -> int:
                 except (ValueError, np.linalg.LinAlgError) as exc:
                     m, err = None, str(exc)
                 wall = time.perf_counter() - t0
-                r = rows.setdefault(n, {"distance": [], "wall_s": [], "errors": []})
+                r = rows.setdefault(n, {"distance": [], "wall_s": [], "errors": [], "action_map_residual": [],
+                                        "warnings": []})
                 r["wall_s"].append(wall)
                 if m is None:
                     r["errors"].append(err)
                     r["distance"].append(float("nan"))
                 else:
                     r["distance"].append(frob_distance(m.chi_s, ref) if ref is not None else float("nan"))
+                    # ‖χ G_S − G_T C‖/‖χ G_S‖ of the reported action map (dynamics, intertwine)
+                    r["action_map_residual"].append(m.metadata.get("action_map_residual"))
+                    r["warnings"].append(list(m.metadata.get("warnings", [])))
         for r in rows.values():
             d = np.asarray(r["distance"], float)
             r["distance_median"] = float(np.nanmedian(d)) if np.isfinite(d).any() else None

@@ -139,7 +139,7 @@ def test_dynamics_picks_a_well_conditioned_intertwiner_among_many():
         w = vec(m.chi_s * obj["ds"][None, :] / obj["dt"][:, None])  # back to the whitened χ̃ of H
         resid[sel] = float(w @ obj["H"] @ w / (w @ w) / lam_max)
     assert conds["residual"] < 0.05  # measured 2e-4 (seed 1000): a near-singular mixture
-    assert conds["isometry"] > 0.6  # measured 0.88 (0.72-0.88 on seeds 1000-1003)
+    assert conds["isometry"] > 0.45  # measured 0.53 (0.53-0.82 on seeds 1000-1003; range G_T cut at G_RCOND)
     assert resid["isometry"] < 1e-4  # measured 1.5e-6 (residual: 2e-10): still a near-null intertwiner
 
 
@@ -313,6 +313,8 @@ def test_dynamics_action_map_is_the_one_of_the_returned_chi(pair, select):
     It used to be computed from the unit-norm whitened χ before the sign flip and the scale fix, with
     the action whitening undone the wrong way round (residual 0.19-2.31 on cp_to_cp dev seeds).
     """
+    from maxdt_ros.core.align.dynamics import G_RCOND
+
     s_sys, t_sys, pi, src, tgt = pair()
     m = align("dynamics", src, tgt, {"select": select}, AlignContext(s_sys, t_sys, pi))
     assert m.metadata["mode"] == "intertwine"
@@ -320,7 +322,7 @@ def test_dynamics_action_map_is_the_one_of_the_returned_chi(pair, select):
     C = np.asarray(m.metadata["action_map"])
     Gs = np.asarray(m.metadata["source_model"]["G"])
     Gt = np.asarray(m.metadata["target_model"]["G"])
-    np.testing.assert_allclose(C, np.linalg.pinv(Gt) @ m.chi_s @ Gs, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(C, np.linalg.pinv(Gt, rcond=G_RCOND) @ m.chi_s @ Gs, rtol=1e-10, atol=1e-12)
     for key in ("F", "G", "b"):  # the fitted target model in raw units
         assert np.asarray(m.metadata["target_model"][key]).shape == {"F": (t_sys.state_dim,) * 2,
                                                                      "G": (t_sys.state_dim, t_sys.action_dim),
@@ -328,16 +330,22 @@ def test_dynamics_action_map_is_the_one_of_the_returned_chi(pair, select):
     assert m.metadata["action_map_residual"] == pytest.approx(_action_map_residual(m))
 
 
-def test_dynamics_action_map_hands_the_cart_pole_policy_over():
-    """π*_S pushed through the returned mapping, a_T = C K_S χ⁺ s_T, stabilises the other cart-pole."""
+@pytest.mark.parametrize("pair", [_cp_pair, _qr_pair], ids=["cart_pole", "quadrotor"])
+def test_dynamics_action_map_hands_the_policy_over(pair):
+    """π*_S pushed through the returned mapping, a_T = C K_S χ⁺ s_T, stabilises the other task.
+
+    On the quadrotor χ is one of the axis mixings the dynamics cannot tell apart (roll and pitch are
+    symmetric); the action map makes any of them work: C mixes the rotors the same way.
+    """
     from maxdt_ros.core.metrics import success
     from maxdt_ros.core.pg import rollout
 
-    s_sys, t_sys, pi, src, tgt = _cp_pair()
+    s_sys, t_sys, pi, src, tgt = pair()
     m = align("dynamics", src, tgt, {}, AlignContext(s_sys, t_sys, pi))
     C = np.asarray(m.metadata["action_map"])
-    K = C @ pi.theta[:4].T @ m.chi_s_pinv
-    mapped = LinearGaussianPolicy(np.vstack([K.T, (C @ pi.theta[4])[None, :]]), 3.0)
+    n = s_sys.state_dim
+    K = C @ pi.theta[:n].T @ m.chi_s_pinv
+    mapped = LinearGaussianPolicy(np.vstack([K.T, (C @ pi.theta[n])[None, :]]), 0.3)
     starts = t_sys.sample_start(np.random.default_rng(12345), 30)
     assert success(t_sys, rollout(InProcessEnv(t_sys), mapped, starts, None, None).states).mean() == 1.0
 

@@ -17,7 +17,12 @@ domain's trace-state standard deviations (so that no unit dominates):
     χ⁺ sends the target's starts far outside the source's region. ``select="isometry"`` (the
     default here) picks among them the one closest to an isometry in the tasks' own units: χ in
     start-spread units and the action map C in action-limit units (:func:`_nearest_isometry`);
-    ``select="residual"`` is the smallest eigenvector.
+    ``select="residual"`` is the smallest eigenvector. Range G_T and G_T⁺ leave out input directions
+    the fitted G_T maps with under :data:`G_RCOND` of its largest gain (``g_rcond``): the quadrotor's
+    four rotors torque three axes, and the fitted fourth (collective) direction is noise, which
+    would otherwise let χ send the source's rates into target directions no rotor moves. The metadata
+    hands π*_S over: ``action_map`` C = G_T⁺ χ G_S of the returned χ (a_T = C a_S), the fitted
+    ``target_model`` and ``source_model`` (F, G, b, raw units); see :func:`_maps_of`.
 
 ``feasible`` (across domains)
     The reflected trajectories y = χ x(t) of π*_S's closed loop ẋ = F_S^cl x must be ones the
@@ -25,7 +30,8 @@ domain's trace-state standard deviations (so that no unit dominates):
     outside it, ``‖(I − Π_T)(χ F_S^cl − F_T χ)‖²`` weighted by the source traces' second moments,
     is what no target action can produce. Its null space is k_T·m_S-dimensional (more χ than
     constraints: any flat output of the target can carry the source's motion), so a rule picks
-    one with target data only (``select``):
+    one with target data only (``select``). The metadata's ``reflection_gain`` K_T is the gain with
+    which the fitted target model follows the reflection (:func:`_maps_of`):
 
     - ``lqr_ratio`` (default): minimise (J_T(reflection) + ρ·infeasibility) / V_T(reflected start),
       the target cost of following the reflected trajectories (state cost Q_T and the input the
@@ -54,8 +60,13 @@ from . import AlignContext, Traces, register, with_defaults
 from ._linear import (PINV_RCOND, LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std,
                       state_std, unvec, vec)
 
+#: G_T⁺ ignores input directions the fitted G_T maps with under this fraction of its largest gain: the
+#: quadrotor's collective thrust (held at hover) is fitted as a column of noise (1e-5 of the others),
+#: and a plain pseudo-inverse turns it into collective commands of hundreds of newtons
+G_RCOND = 1e-3
+
 DEFAULTS = {"mode": "auto", "select": "auto", "closed_loop": "traces", "rho": 100.0, "bias": True,
-            "ridge": 1e-8, "scale": "start", "region": 2.0, "mu": 1e-4}
+            "ridge": 1e-8, "scale": "start", "region": 2.0, "mu": 1e-4, "g_rcond": "intertwine"}
 
 
 def _quad(fn, rows: int, cols: int) -> np.ndarray:
@@ -80,8 +91,11 @@ def _smallest(H: np.ndarray, B: np.ndarray | None = None) -> tuple[np.ndarray, n
     return w, V[:, 0]
 
 
-def _polar(X: np.ndarray) -> np.ndarray:
+def _polar(X: np.ndarray, rank: int | None = None) -> np.ndarray:
+    """The nearest (partial) isometry: U Vᵀ of the thin SVD, cut to ``rank`` singular directions if given."""
     U, _, Vt = np.linalg.svd(X, full_matrices=False)
+    if rank is not None:
+        U, Vt = U[:, :rank], Vt[:rank]
     return U @ Vt
 
 
@@ -89,22 +103,23 @@ def _nearest_isometry(H: np.ndarray, v0: np.ndarray, mu: float, maps: list[tuple
                       iters: int = 300, tol: float = 1e-10) -> tuple[np.ndarray, int]:
     """The v = vec χ̃ that minimises vᵀ H v + μ λ_max Σ_k ‖M_k v − vec P_k‖² over v and (partial) isometries P_k.
 
-    Each of ``maps`` is (M_k, rows, cols): a linear image of χ̃ that should be an isometry (χ in
+    Each of ``maps`` is (M_k, rows, cols[, rank]): a linear image of χ̃ that should be an isometry (χ in
     start-spread units; the action map C in action-limit units). Alternating minimisation from the
     smallest eigenvector ``v0``, each step lowering the objective: P_k is the polar factor of
-    unvec(M_k v), then v = (H + μλ Σ M_kᵀM_k)⁻¹ μλ Σ M_kᵀ vec P_k. Directions of χ̃ whose residual
+    unvec(M_k v) (cut to ``rank`` directions: an action map through a rank-deficient input matrix), then v = (H + μλ Σ M_kᵀM_k)⁻¹ μλ Σ M_kᵀ vec P_k. Directions of χ̃ whose residual
     is well under μ λ_max (λ_max: H's largest eigenvalue) are free and follow the P_k: among
     near-null solutions the isometry wins; directions with a larger residual are suppressed.
     Returns (v, iterations).
     """
     H = 0.5 * (H + H.T)
     lam = mu * float(np.linalg.eigvalsh(H)[-1])
-    cho = scipy.linalg.cho_factor(H + lam * sum(M.T @ M for M, _, _ in maps))
-    M0, r0, c0 = maps[0]
+    maps = [tuple(mp) + (None,) * (4 - len(mp)) for mp in maps]
+    cho = scipy.linalg.cho_factor(H + lam * sum(M.T @ M for M, *_ in maps))
+    M0, r0, c0, _ = maps[0]
     v = v0 * np.sqrt(min(r0, c0)) / max(float(np.linalg.norm(M0 @ v0)), 1e-300)
     it = 0
     for it in range(1, iters + 1):
-        rhs = sum(M.T @ vec(_polar(unvec(M @ v, r, k))) for M, r, k in maps)
+        rhs = sum(M.T @ vec(_polar(unvec(M @ v, r, k), rank)) for M, r, k, rank in maps)
         new = scipy.linalg.cho_solve(cho, lam * rhs)
         done = np.linalg.norm(new - v) <= tol * max(np.linalg.norm(v), 1e-300)
         v = new
@@ -113,10 +128,11 @@ def _nearest_isometry(H: np.ndarray, v0: np.ndarray, mu: float, maps: list[tuple
     return v, it
 
 
-def _projector_out(G: np.ndarray) -> np.ndarray:
-    """I − Π with Π the orthogonal projector on range G (rank by SVD)."""
+def _projector_out(G: np.ndarray, rcond: float | None = None) -> np.ndarray:
+    """I − Π with Π the orthogonal projector on range G (rank by SVD, directions under ``rcond`` cut)."""
     U, s, _ = np.linalg.svd(G, full_matrices=False)
-    r = int((s > max(G.shape) * np.finfo(float).eps * (s[0] if s.size else 0)).sum())
+    tol = max(G.shape) * np.finfo(float).eps if rcond is None else rcond
+    r = int((s > tol * (s[0] if s.size else 0)).sum())
     U = U[:, :r]
     return np.eye(G.shape[0]) - U @ U.T
 
@@ -171,6 +187,8 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
         raise ValueError(f"aligner dynamics: select must be auto, lqr_ratio, residual or isometry, got {p['select']!r}")
     if not (np.isfinite(float(p["mu"])) and float(p["mu"]) > 0):
         raise ValueError(f"aligner dynamics: mu must be a positive number, got {p['mu']!r}")
+    if p["g_rcond"] not in ("intertwine", "all", "none"):
+        raise ValueError(f"aligner dynamics: g_rcond must be intertwine, all or none, got {p['g_rcond']!r}")
     if p["scale"] not in ("start", "none"):
         raise ValueError(f"aligner dynamics: scale must be 'start' or 'none', got {p['scale']!r}")
     if source.actions is None or target.actions is None:
@@ -197,7 +215,11 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
     Gs = ms.G * da_s[None, :] / ds[:, None]
     Ft = mt.F * dt_[None, :] / dt_[:, None]
     Gt = mt.G * da_t[None, :] / dt_[:, None]
-    out_t = _projector_out(Gt)
+    # range G_T without the input directions under G_RCOND (the quadrotor's collective thrust): measured on
+    # dev seeds 1000-1004 for intertwine (qr_to_qr: the mapped π*_S succeeds on 5/5 instead of 3/5); the
+    # feasible criterion keeps the full numerical rank (cp_to_qr: cutting was worse on 2 of 5 seeds)
+    cut = p["g_rcond"] == "all" or (p["g_rcond"] == "intertwine" and mode == "intertwine")
+    out_t = _projector_out(Gt, G_RCOND if cut else None)
     meta: dict = {"mode": mode, "source_fit_rms": ms.rms.tolist(), "target_fit_rms": mt.rms.tolist()}
     B = None
     Fcl = _closed_loop(source, context, ms, p["closed_loop"], bias, ridge, region) if mode == "feasible" or \
@@ -206,7 +228,7 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
         H = _quad(lambda X: np.concatenate([(X @ Fs - Ft @ X).ravel(), (out_t @ X @ Gs).ravel()]), m_t, m_s)
         # the whitened pieces of the action map C̃ = G̃_T⁺ χ̃ G̃_S (select="isometry" asks it to be one);
         # the reported action map is C = G_T⁺ χ G_S of the returned χ, in raw units (align_dynamics)
-        action_pieces = (np.linalg.pinv(Gt), Gs, da_s, da_t)
+        action_pieces = (np.linalg.pinv(Gt, rcond=G_RCOND), Gs, da_s, da_t)
     else:
         action_pieces = None
     xs = source.states / ds
@@ -264,8 +286,15 @@ def _isometry_maps(source: Traces, target: Traces, ctx: AlignContext, obj: dict)
         # Ĉ = L_T⁻¹ C L_S = (L_T⁻¹ D_a,T G̃_T⁺) χ̃ (G̃_S D_a,S⁻¹ L_S)
         A = Gp * (da_t / lim_t)[:, None]
         Bm = Gs * (lim_s / da_s)[None, :]
-        maps.append((np.kron(Bm.T, A), A.shape[0], Bm.shape[1]))
+        rank = min(_rank(Gp), _rank(Gs, G_RCOND))  # the quadrotor's rotors torque three axes: rank 3
+        maps.append((np.kron(Bm.T, A), A.shape[0], Bm.shape[1], rank))
     return maps
+
+
+def _rank(X: np.ndarray, rcond: float | None = None) -> int:
+    s = np.linalg.svd(X, compute_uv=False)
+    tol = max(X.shape) * np.finfo(float).eps if rcond is None else rcond
+    return int((s > tol * (s[0] if s.size else 0)).sum())
 
 
 def _model_dict(model: LinearModel) -> dict:
@@ -276,7 +305,8 @@ def _maps_of(chi: np.ndarray, obj: dict) -> dict:
     """The metadata that hands π*_S over through the returned χ (raw units, the aligner's own fitted models).
 
     ``target_model`` / ``source_model``: ``ds/dt ≈ F s + G a + b`` fitted to each domain's traces.
-    ``action_map`` (intertwine): C = G_T⁺ χ G_S (k_T × k_S), so that χ G_S ≈ G_T C: a_T = C a_S;
+    ``action_map`` (intertwine): C = G_T⁺ χ G_S (k_T × k_S), so that χ G_S ≈ G_T C: a_T = C a_S
+    (G_T⁺ cut at :data:`G_RCOND`, as for ``reflection_gain``);
     ``action_map_residual`` is ‖χ G_S − G_T C‖_F / ‖χ G_S‖_F.
     ``reflection_gain`` (feasible): K_T = G_T⁺ (χ F_S^cl − F_T χ) χ⁺ (k_T × m_T), the gain with which
     the fitted target model follows y = χ x of π*_S's closed loop ẋ = F_S^cl x, applied to target
@@ -285,7 +315,7 @@ def _maps_of(chi: np.ndarray, obj: dict) -> dict:
     """
     ms, mt = obj["source_model"], obj["target_model"]
     out: dict = {"target_model": _model_dict(mt), "source_model": _model_dict(ms)}
-    Gp = np.linalg.pinv(mt.G)
+    Gp = np.linalg.pinv(mt.G, rcond=G_RCOND)
     if obj["mode"] == "intertwine":
         cg = chi @ ms.G
         C = Gp @ cg
