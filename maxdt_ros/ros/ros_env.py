@@ -96,6 +96,9 @@ def compare_description(system: System, desc: dict) -> list[str]:
     if "action_limit" in desc and not np.array_equal(np.asarray(desc["action_limit"], dtype=float),
                                                      system.action_limit):
         diffs.append(both("action_limit", desc["action_limit"], system.action_limit.tolist()))
+    mine = None if getattr(system, "observation", None) is None else system.observation.describe(type(system))
+    if desc.get("observe") != mine:  # the sensor convention (core.systems.observe), composed
+        diffs.append(both("observe", desc.get("observe"), mine))
     return diffs
 
 

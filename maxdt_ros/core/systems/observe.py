@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Observation", "ObservationError", "parse_observation", "DEG"]
+__all__ = ["Observation", "ObservationError", "parse_observation", "observe_from_text", "DEG"]
 
 DEG = 180.0 / math.pi
 _KEYS = ("yaw_turn", "turn_rotors", "state", "action", "names")
@@ -286,3 +286,18 @@ def parse_observation(spec, system) -> Observation:
             raise _err(system, f"names: must be distinct, got {list(given)!r}")
         names = tuple(given)
     return Observation(state, action, names, anames, spec)
+
+
+def observe_from_text(text: str):
+    """The spec from a YAML or JSON string (the simulator node's ``observe`` parameter); "" is None."""
+    if text is None or not str(text).strip():
+        return None
+    import yaml
+
+    try:
+        spec = yaml.safe_load(str(text))
+    except yaml.YAMLError as exc:
+        raise ObservationError(f"observe: not YAML/JSON: {text!r} ({str(exc).splitlines()[0]})") from None
+    if not isinstance(spec, dict):
+        raise ObservationError(f"observe: expected a mapping (e.g. '{{yaw_turn: 90}}'), got {text!r}")
+    return spec

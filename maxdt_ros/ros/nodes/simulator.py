@@ -32,6 +32,13 @@ command (same episode, step and actions) re-publishes the last state without int
 client may retransmit after a lost first message). Anything else is rejected: an error is logged,
 ``rejected_commands`` in ``~/status`` goes up, and the node keeps running.
 
+Another sensor convention: ``observe`` (a YAML/JSON mapping, :mod:`maxdt_ros.core.systems.observe`,
+e.g. ``-p observe:='{yaw_turn: 90}'``) makes ``state``, ``command`` and ``reset`` speak the observed
+coordinates (order, units, signs, a quadrotor's frame turned about yaw), exactly as the in-process
+task built with the same option; ``description`` carries the composed convention. ``joint_states`` and
+``imu`` stay in the model's frame and SI units (what sensor_msgs defines), and a free-run simulator
+wraps an angle observed in degrees to [-180, 180).
+
 Parameters: ``params.<name>`` (the physical parameters) change at run time (``ros2 param set``):
 the new value is validated by building the system with it (a bad one is refused with the reason)
 and applied at the next reset (lock-step) or tick (free-run), when ``description`` is published
@@ -65,6 +72,7 @@ from maxdt_interfaces.msg import CommandBatch, StateBatch
 from maxdt_interfaces.srv import Reset
 
 from ...core.systems import SYSTEMS, make_system, system_names
+from ...core.systems.observe import ObservationError, observe_from_text
 from .. import qos
 from ..convert import ConversionError, request_to_states, states_to_msg
 from ..params import ParameterError, check_parameters, declare_and_read, help_text
@@ -83,6 +91,9 @@ def _system_kwargs(p: dict) -> dict:
         kw["action_limit"] = p["action_limit"]
     if p["start_spread"] is not None:
         kw["start_spread"] = p["start_spread"]
+    observe = observe_from_text(p.get("observe", ""))
+    if observe is not None:
+        kw["observe"] = observe
     return kw
 
 
@@ -96,6 +107,7 @@ def describe(system, mode: str = "lockstep", batch_size: int = 1) -> dict:
         "dt": system.dt,
         "substeps": system.substeps,
         "action_limit": system.action_limit.tolist(),
+        "observe": None if system.observation is None else system.observation.describe(type(system)),
         "mode": mode,
         "batch_size": batch_size,
     }
@@ -124,9 +136,10 @@ def body_rates(roll: float, pitch: float, roll_rate: float, pitch_rate: float,
             -sr * pitch_rate + cr * cp * yaw_rate)
 
 
-def wrap_angles(x):
-    """Angles to [-pi, pi) (elementwise)."""
-    return (np.asarray(x) + math.pi) % (2.0 * math.pi) - math.pi
+def wrap_angles(x, period=2.0 * math.pi):
+    """Angles to [-period/2, period/2) (elementwise; ``period`` per column or one number)."""
+    half = 0.5 * np.asarray(period, dtype=np.float64)
+    return (np.asarray(x) + half) % (2.0 * half) - half
 
 
 class SimulatorNode(Node):
@@ -141,6 +154,7 @@ class SimulatorNode(Node):
         self._m, self._k = sys_.state_dim, sys_.action_dim
         self._names = list(sys_.state_names)
         self._angles = list(getattr(sys_, "angle_indices", ()))
+        self._periods = np.asarray(getattr(sys_, "angle_periods", ()) or [2.0 * math.pi] * len(self._angles))
         rng = np.random.default_rng(p["seed"])
         self._states = sys_.sample_start(rng, p["batch_size"])
         self._episode = 0
@@ -171,6 +185,7 @@ class SimulatorNode(Node):
         self._spin = None  # the executor thread of run()
         self.get_logger().info(
             f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
+            + (f", observe {p['observe']}" if sys_.observation is not None else "")
             + (f", params {overrides}" if overrides else ""))
 
     def _read_parameters(self) -> tuple[dict, dict]:
@@ -190,6 +205,8 @@ class SimulatorNode(Node):
         check_parameters(self)  # every name declared: refuse unknown ones before anything is said
         try:
             self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
+        except ObservationError as exc:
+            raise ParameterError(f"parameter 'observe' = {p['observe']!r}: {exc}") from None
         except ValueError as exc:
             m = re.search(r"parameter '(\w+)'", str(exc))
             if m:
@@ -295,7 +312,7 @@ class SimulatorNode(Node):
 
         msg = JointState()
         msg.header.frame_id = self.p["frame_id"]
-        names = list(self.system.state_names)
+        names = list(type(self.system).state_names)  # the model's (sensor_msgs: SI, the model's frame)
         self._joint_pos = [i for i, n in enumerate(names) if not n.endswith("_dot")]
         self._joint_vel = [names.index(names[i] + "_dot") if names[i] + "_dot" in names else -1
                            for i in self._joint_pos]
@@ -308,6 +325,9 @@ class SimulatorNode(Node):
             return
         self._sensor_next = now + self._sensor_period
         s = self._states[0]
+        obs = self.system.observation
+        if obs is not None:
+            s = obs.state_to_physical(s)
         msg = self._sensor_msg
         msg.header.stamp = self.get_clock().now().to_msg()
         if self.system.name == "quadrotor":
@@ -319,6 +339,8 @@ class SimulatorNode(Node):
             msg.position = [float(s[i]) for i in self._joint_pos]
             msg.velocity = [float(s[j]) if j >= 0 else 0.0 for j in self._joint_vel]
             a = self._last_actions[0] if len(self._last_actions) else np.zeros(self._k)
+            if obs is not None:
+                a = obs.action_to_physical(a)
             msg.effort = [float(a[0]) if i == 0 else 0.0 for i in range(len(self._joint_pos))]
         self._sensor_pub.publish(msg)
 
@@ -500,7 +522,7 @@ class SimulatorNode(Node):
                 self.get_logger().error(self._last_error, throttle_duration_sec=1.0)
                 return
             if self._angles:
-                self._states[:, self._angles] = wrap_angles(self._states[:, self._angles])
+                self._states[:, self._angles] = wrap_angles(self._states[:, self._angles], self._periods)
             self._step += 1
             self.counters["steps"] += 1
             self._publish_state()

@@ -29,6 +29,9 @@ PARAMETERS = [
     Param("joint_states_rate", 50.0, "float", "lock-step: at most this many joint_states/imu messages per "
           "second (0: none); free-run publishes one per tick", nonnegative),
     Param("frame_id", "", "str", "header.frame_id of the published messages"),
+    Param("observe", "", "str", "another sensor convention, a YAML/JSON mapping (maxdt_ros.core.systems.observe): "
+          "state/action order, units and signs, yaw_turn (quadrotor); e.g. '{yaw_turn: 90}' or "
+          "'{state: [[theta, -deg], [x, 100], [theta_dot, -deg], [x_dot, 100]]}'; \"\" = the model's coordinates"),
     Param("diagnostics_rate", 1.0, "float", "~/status (JSON) and /diagnostics (DiagnosticArray) are published "
           "this often, and at once on a reset or a rejection", positive),
 ]

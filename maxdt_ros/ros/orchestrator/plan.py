@@ -39,6 +39,8 @@ def _task_parameters(task) -> dict:
         p["action_limit"] = [float(v) for v in task.action_limit]
     if task.start_spread is not None:
         p["start_spread"] = [float(v) for v in task.start_spread]
+    if getattr(task, "observe", None):
+        p["observe"] = json.dumps(task.observe)  # the simulator's parameter is a YAML/JSON string
     return p
 
 
