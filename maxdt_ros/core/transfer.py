@@ -121,7 +121,8 @@ class TransferConfig:
     candidates : tuple of str
         Other starts (of ``INIT_STARTS``) to compare with θ_T⁽⁰⁾ on the m line-3 start states,
         deterministically (m target episodes each, counted); the best is kept. E.g. ``[source]``
-        keeps π*_S where it already works better than the mapped policy.
+        keeps π*_S where it already works better than the mapped policy (skipped, as ``None``,
+        where the tasks' dims differ).
     fit_ridge : float
         Relative ridge of ``fit`` (:func:`~maxdt_ros.core.handover.fit_policy`).
     improve : PGConfig
@@ -488,11 +489,14 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
         selection[method if method != "none" else cfg.init_start] = evaluate(target_env, theta0, starts)
         best = selection[next(iter(selection))]
         for name in cfg.candidates:
+            if name == "source" and source_policy.theta.shape != random_policy.theta.shape:
+                selection[name] = None  # tasks of other dims: π*_S cannot run on the target as it is
+                continue
             pol = start_policy(name, cfg, tsys, random_policy, **kw)
             selection[name] = j = evaluate(target_env, pol, starts)
             if j > best:
                 theta0, best = pol, j
-        episodes["select"] = len(selection) * len(starts)
+        episodes["select"] = sum(v is not None for v in selection.values()) * len(starts)
     return theta0, hist, ref_states, episodes, selection
 
 
