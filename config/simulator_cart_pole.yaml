@@ -9,6 +9,7 @@
     dt: 0.0                 # 0: the system's default (0.02 s)
     substeps: 0             # 0: the system's default RK4 sub-steps
     joint_states_rate: 50.0 # lock-step: at most this many joint_states/imu per second
+    observe: ""             # another sensor convention (maxdt_ros.core.systems.observe), e.g. '{state: [[theta, -deg], [x, 100], [theta_dot, -deg], [x_dot, 100]]}'
     params:
       cart_mass: 1.0
       pole_mass: 0.1

@@ -9,6 +9,7 @@
     dt: 0.0                 # 0: the system's default (0.02 s)
     substeps: 0             # 0: the system's default RK4 sub-steps
     joint_states_rate: 50.0 # lock-step: at most this many joint_states/imu per second
+    observe: ""             # another sensor convention (maxdt_ros.core.systems.observe), e.g. '{yaw_turn: 90}' (body frame turned 90 deg about z)
     params:
       mass: 0.52
       arm_length: 0.232

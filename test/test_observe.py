@@ -152,3 +152,12 @@ def test_remapped_scenarios_load_and_their_oracle_is_the_convention():
         assert sc.kind == "same_domain" and sc.target.observe
         ssys, tsys = sc.source.build(), sc.target.build()
         np.testing.assert_allclose(oracle_mapping(sc, ssys, tsys).chi_s, tsys.observation.P, rtol=1e-15)
+
+
+def test_split_env_refuses_workers_of_another_convention():
+    from maxdt_ros.core.env import SplitEnv
+
+    obs = make_system("cart_pole", observe=CP_SPEC)
+    SplitEnv([InProcessEnv(obs), InProcessEnv(make_system("cart_pole", observe=CP_SPEC))])
+    with pytest.raises(ValueError, match="SplitEnv: environment 1"):
+        SplitEnv([InProcessEnv(obs), InProcessEnv(make_system("cart_pole", observe={"state": CP_SPEC["state"]}))])

@@ -72,7 +72,12 @@ class InProcessEnv:
 def _same_task(a: System, b: System) -> bool:
     return (a.name == b.name and list(a.state_names) == list(b.state_names) and a.action_dim == b.action_dim
             and dict(a.params) == dict(b.params) and a.dt == b.dt and a.substeps == b.substeps
-            and np.array_equal(a.action_limit, b.action_limit))
+            and np.array_equal(a.action_limit, b.action_limit) and _convention(a) == _convention(b))
+
+
+def _convention(system: System):
+    obs = getattr(system, "observation", None)
+    return None if obs is None else obs.describe(type(system))
 
 
 class SplitEnv:
