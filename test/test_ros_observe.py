@@ -90,3 +90,41 @@ def test_free_run_wraps_an_angle_observed_in_degrees_to_180():
     assert wrap_angles(np.array([190.0, -181.0]), 360.0).tolist() == [-170.0, 179.0]
     out = wrap_angles(np.array([[3.5, 190.0]]), np.array([2 * math.pi, 360.0]))
     np.testing.assert_allclose(out, [[3.5 - 2 * math.pi, -170.0]])
+
+
+def test_graph_run_of_a_remapped_scenario_equals_the_in_process_run(graph, tmp_path):
+    """The tiny graph experiment on cp_to_cp_remapped with the oracle mapping (the true convention):
+    the orchestrator hands the target simulator the task's ``observe``, the target learner's
+    simulator check passes, and line 8 and the improvement equal the in-process run bit for bit."""
+    from pathlib import Path
+
+    import yaml
+    from test_ros_graph import TOL, _close, _orchestrate, _run_dir
+
+    from maxdt_ros.core.transfer import run_maxdt
+    from maxdt_ros.experiments.suite import oracle_mapping, source_policy
+    from maxdt_ros.ros.orchestrator import load_graph_experiment
+
+    tiny = yaml.safe_load((Path(__file__).parents[1] / "config" / "graph" / "tiny.yaml").read_text())
+    tiny.update(name="tiny_remapped", scenario="cp_to_cp_remapped", mapping="oracle", baseline=False)
+    tiny["overrides"]["transfer"]["init_horizons"] = [5, 10]
+    cfg_file = tmp_path / "tiny_remapped.yaml"
+    cfg_file.write_text(yaml.safe_dump(tiny))
+    proc = _orchestrate(graph, str(cfg_file), tmp_path / "runs")
+    assert proc.proc.wait(timeout=170) == 0, proc.log_text()
+    d = _run_dir(tmp_path / "runs")
+    params = yaml.safe_load((d / "params" / "target_sim.yaml").read_text())
+    assert yaml.safe_load(next(iter(params.values()))["ros__parameters"]["observe"]) == CP_OBSERVE
+    L = json.loads((d / "results.json").read_text())["learners"]
+    exp, sc, _ = load_graph_experiment(str(cfg_file))
+    ssys, tsys = sc.source.build(), sc.target.build()
+    assert tsys.state_names == ("theta", "x", "theta_dot", "x_dot")
+    pi_s, _ = source_policy(sc, cache=False, log=lambda *a: None)
+    tenv = InProcessEnv(tsys)
+    eval_starts = tsys.sample_start(np.random.default_rng(sc.evaluation.seed), sc.evaluation.starts)
+    tr = run_maxdt(InProcessEnv(ssys), tenv, pi_s, sc.transfer, exp.seed, eval_starts=eval_starts,
+                   mapping=oracle_mapping(sc, ssys, tsys))
+    assert L["target"]["failure"] is None
+    assert _close(L["target"]["init"]["thetas"], tr.init.thetas) <= TOL
+    assert _close(L["target"]["theta0"], tr.initial_policy.theta) <= TOL
+    assert _close(L["target"]["improve"]["eval_returns"], tr.improve.eval_returns) <= TOL
