@@ -27,6 +27,7 @@ ROS_EXECUTABLES = {
     'alignment': 'maxdt_ros.ros.nodes.alignment:main',
     'learner': 'maxdt_ros.ros.nodes.learner:main',
     'recorder': 'maxdt_ros.ros.nodes.recorder:main',
+    'controller': 'maxdt_ros.ros.nodes.controller:main',
     'orchestrator': 'maxdt_ros.ros.orchestrator:main',
 }
 EXECUTABLES = {**CLI, **ROS_EXECUTABLES}

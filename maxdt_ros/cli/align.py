@@ -57,6 +57,11 @@ def run(args) -> int:
     need_rosbags()
     from ..bags.align import align_from_bags
 
+    if args.target_state_topic or args.target_command_topic:
+        return run_robot(args)
+    if not args.source_bag:
+        raise ValueError("--source-bag is required (without it: a robot's bag with --target-state-topic and "
+                         "--target-command-topic, the source from --config's scenario)")
     cfg = _transfer_config(args)
     mapping, src, tgt = align_from_bags(
         args.source_bag, args.target_bag, cfg, source_role=args.source_role, target_role=args.target_role,
@@ -79,13 +84,51 @@ def run(args) -> int:
     return 0
 
 
+def run_robot(args) -> int:
+    """``maxdt align`` on a foreign robot's bag: its state and command topics, resampled and cut into
+    traces (maxdt_ros.bags.foreign), aligned with the scenario's π*_S; the mapping and the
+    transferred policy file (for the controller node)."""
+    from ..ros.robot_transfer import transfer_to_robot
+
+    if not (args.target_state_topic and args.target_command_topic):
+        raise ValueError("a robot's bag needs both --target-state-topic and --target-command-topic")
+    if not args.config and not (args.source_bag and args.target_system):
+        raise ValueError("a robot's bag: --config names the scenario (its source task and π*_S, its target task) "
+                         "or give --source-bag and --target-system")
+    scenario = None
+    if args.config:
+        from ..core.config import load_yaml
+
+        doc = load_yaml(args.config)
+        if "source" in doc and "target" in doc:
+            scenario = args.config
+    n_target = args.n_target  # a robot's bag: every trace it gives, unless --n-target caps them
+    cfg = _transfer_config(args)
+    res = transfer_to_robot(args.target_bag, state_topic=args.target_state_topic,
+                            command_topic=args.target_command_topic, target_system=args.target_system,
+                            scenario=scenario, source_bag=args.source_bag, source_role=args.source_role or
+                            "source_optimal", cfg=cfg, joints=args.joints, state_map=args.state_map, dt=args.target_dt,
+                            horizon=args.horizon, start_time=args.start_time, end_time=args.end_time,
+                            n_source=args.n_source, n_target=n_target, seed=args.seed, mapping_out=args.out,
+                            policy_out=args.policy_out)
+    s = res["summary"]
+    print(f"robot {s['target_system']} from {s['bag']}: {s['robot_seconds']:.1f} s of robot time at "
+          f"{s['state_rate']:.1f} states/s, {s['traces']} traces of {s['horizon']} steps of {s['dt']:g} s "
+          f"({s['used_seconds']:.1f} s used; cuts {s['cuts']}); source {s['source']}; aligner {s['aligner']}; "
+          f"mapping {args.out}" + (f", policy {args.policy_out}" if args.policy_out else ""))
+    print(json.dumps(s))
+    return 0
+
+
 def register(sub) -> None:
     s = sub.add_parser("align", help="learn the inter-state mapping χ_S offline from recorded trajectory bags",
                        description="Phase I of MAXDT-PG from rosbag2 bags: read the TrajectoryBatch messages of "
                        "the source and target bags (the same bag twice works, with --*-role/--*-domain to split "
                        "it), align them with the core's UMA and write the mapping (.npz) and its Procrustes score.")
-    s.add_argument("--source-bag", required=True, help="bag folder with the source (optimal) trajectories")
-    s.add_argument("--target-bag", required=True, help="bag folder with the target (random) trajectories")
+    s.add_argument("--source-bag", help="bag folder with the source (optimal) trajectories (with a robot's bag: "
+                   "optional, default the --config scenario's π*_S)")
+    s.add_argument("--target-bag", required=True, help="bag folder with the target (random) trajectories, or a "
+                   "foreign robot's bag (its state and command topics, with --target-state-topic)")
     s.add_argument("--out", required=True, help="where to write the mapping (.npz)")
     s.add_argument("--config", help="an experiment file (config/experiments/): its transfer section sets k, mu, d, "
                    "..., and n_source / n_target cap the traces used, as in the alignment node (flags override)")
@@ -108,4 +151,20 @@ def register(sub) -> None:
     s.add_argument("--stride", type=int, help="use every stride-th state of each trace (default 1)")
     s.add_argument("--center", dest="center", action="store_true", default=None, help="centre each domain (affine χ_S)")
     s.add_argument("--no-center", dest="center", action="store_false", help="linear χ_S (the default)")
+    r = s.add_argument_group("a foreign robot's bag (state topic + command topic, any rates)")
+    r.add_argument("--target-state-topic", help="the robot's sensor_msgs/JointState, sensor_msgs/Imu or StateBatch "
+                   "topic in --target-bag")
+    r.add_argument("--target-command-topic", help="its std_msgs/Float64MultiArray command topic in --target-bag")
+    r.add_argument("--joints", nargs="+", help="JointState: one joint per position coordinate of the task, in its "
+                   "order (cart-pole: cart pole)")
+    r.add_argument("--state-map", nargs="+", help="instead of --joints: <joint>.position / <joint>.velocity per "
+                   "state coordinate (Imu: roll pitch yaw roll_rate pitch_rate yaw_rate p q r)")
+    r.add_argument("--target-dt", type=float, help="resample onto this step (default: the target task's dt)")
+    r.add_argument("--horizon", type=int, help="steps per trace (default: the config's target_trace_horizon, or 25)")
+    r.add_argument("--start-time", type=float, default=0.0, help="excitation segment: robot seconds from the "
+                   "first state (default 0)")
+    r.add_argument("--end-time", type=float, help="excitation segment end (default: the end of the bag)")
+    r.add_argument("--seed", type=int, default=0, help="seed of the source traces (default 0)")
+    r.add_argument("--policy-out", help="also write the transferred policy a_T = C π*_S(χ_S⁺ s_T) here (JSON, "
+                   "what `ros2 run maxdt_ros controller -p policy_file:=...` runs)")
     s.set_defaults(func=run)

@@ -27,7 +27,7 @@ from typing import Any, Callable, Sequence
 
 __all__ = ["ParameterError", "Param", "declare_and_read", "help_text", "positive", "nonnegative", "one_of",
            "READ_ONLY_NOTE", "closest_name", "refuse_undeclared", "refuse_sim_time", "check_parameters",
-           "parameters_checked", "expand_path"]
+           "parameters_checked", "expand_path", "plain_text"]
 
 #: appended to every read-only parameter's description (``ros2 param describe`` shows it)
 READ_ONLY_NOTE = "read-only: set at start-up (-p or --params-file); restart the node to change it"
@@ -153,7 +153,24 @@ def _refuse_misspelling_of(node, name: str) -> None:
         refuse_undeclared(node)
 
 
+def plain_text(text: str) -> str:
+    """A docstring's reST as ``--help`` text: ``x`` and **x** become x, :func:`~a.b.c` becomes
+    c (:func:`a.b.c`: a.b.c), a line's closing ``::`` a colon."""
+    import re
+
+    def role(m) -> str:
+        target = m.group(1).strip()
+        return target.rsplit(".", 1)[-1] if target.startswith("~") else target
+
+    text = re.sub(r":[a-z]+:`([^`]*)`", role, text)
+    text = re.sub(r"``([^`]*)``", r"\1", text)
+    text = re.sub(r"\*\*([^*]+)\*\*", r"\1", text)
+    return re.sub(r"::$", ":", text, flags=re.M)
+
+
 def help_text(prog: str, summary: str, specs: Sequence[Param], extra: str = "") -> str:
+    """The ``--help`` text: usage, summary, every parameter, then ``extra`` (reST is made plain)."""
+    extra = plain_text(extra)
     lines = [f"usage: {prog} [--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r __ns:=/NS] ...]", "", summary, "",
              "parameters:"]
     for s in specs:

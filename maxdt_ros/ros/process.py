@@ -40,6 +40,7 @@ NODE_MODULES = {
     "alignment": "maxdt_ros.ros.nodes.alignment",
     "learner": "maxdt_ros.ros.nodes.learner",
     "recorder": "maxdt_ros.ros.nodes.recorder",
+    "controller": "maxdt_ros.ros.nodes.controller",
 }
 
 # seconds given to each stage of a stop

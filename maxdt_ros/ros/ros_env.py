@@ -52,6 +52,10 @@ from .waitset import ManualCallbackGroup, Waiter
 __all__ = ["RosEnv", "SimulatorTimeout", "SimulatorRestarted", "SimulatorError", "SimulatorMismatch"]
 
 
+#: seconds between the WARNs of a client waiting for its simulator to appear
+WAIT_WARNING_S = 10.0
+
+
 class SimulatorTimeout(EnvUnavailable):
     """The simulator did not answer (or appear in the graph) in time."""
 
@@ -195,7 +199,8 @@ class RosEnv:
         """Wait until the simulator's reset service, command subscription, state publisher and
         (if checked) description are in the graph; return the description."""
         timeout = self.connect_timeout if timeout is None else float(timeout)
-        deadline = time.monotonic() + timeout
+        t0 = time.monotonic()
+        deadline, next_warning = t0 + timeout, t0 + WAIT_WARNING_S
         while True:
             missing = []
             if not self._client.service_is_ready():
@@ -220,6 +225,11 @@ class RosEnv:
                 raise SimulatorTimeout(f"{self._where()} not found in the graph within {timeout:g} s: missing "
                                        f"{', '.join(missing)} (is the node running, in this ROS_DOMAIN_ID and "
                                        f"namespace?)")
+            if time.monotonic() >= next_warning:  # a waiting node says what it waits for (WARN, every 10 s)
+                next_warning += WAIT_WARNING_S
+                self._node.get_logger().warning(
+                    f"waiting for {self._where()}: missing {', '.join(missing)} after {time.monotonic() - t0:.0f} s "
+                    f"(gives up after {timeout:g} s; is the node running, in this ROS_DOMAIN_ID and namespace?)")
             # graph changes wake no wait set here; poll the graph, but wake at once for the description
             self._desc_waiter.wait(min(0.02, left))
         if self.check_description and self.description is not None:

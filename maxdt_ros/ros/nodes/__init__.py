@@ -199,6 +199,10 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
 
     from ..params import ParameterError, check_parameters
 
+    problem = _mapping_parameter(argv)
+    if problem:  # rcl would refuse it with "Unknown YAML event" (and an rcl ERROR line first)
+        print(f"{prog}: error: {problem}", file=sys.stderr, flush=True)
+        return EXIT_BAD_PARAMETER
     if not _init_ros(prog, argv, own_signal_handlers=deferred_signals or stop_event is not None):
         return EXIT_BAD_PARAMETER
     if stop_event is not None:
@@ -232,6 +236,26 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
         print(f"{prog}: error while closing: {type(close_error).__name__}: {close_error}", file=sys.stderr, flush=True)
         rc = rc or EXIT_FAILED
     return rc
+
+
+def _mapping_parameter(argv: list[str]) -> str | None:
+    """What is wrong with a ``-p NAME:=VALUE`` whose VALUE is a YAML mapping (rcl reads every
+    value as YAML, and no parameter holds a mapping), with the fix; None if there is none."""
+    import yaml
+
+    args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
+    for flag, rule in zip(args, args[1:]):
+        if flag not in ("-p", "--param") or ":=" not in rule:
+            continue
+        name, _, value = rule.partition(":=")
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError:
+            continue  # rcl says what is wrong with it
+        if isinstance(parsed, dict):
+            return (f"parameter '{name}': -p reads its value {value!r} as YAML, a mapping, which no parameter "
+                    f"holds; a string holding YAML needs inner quotes: -p '{name}:=\"{value}\"'")
+    return None
 
 
 def _init_ros(prog: str, argv: list[str], own_signal_handlers: bool) -> bool:

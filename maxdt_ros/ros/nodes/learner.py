@@ -77,8 +77,8 @@ def load_scenario_from_params(p: dict):
     from ...core.config import ConfigError
     from ...experiments.suite import load_scenario
 
-    overrides = None
-    if p["overrides"].strip():
+    overrides = p.get("overrides_mapping") or None  # a mapping in a params file (LearnerNode._overrides_mapping)
+    if overrides is None and p["overrides"].strip():
         try:
             overrides = yaml.safe_load(p["overrides"])
         except yaml.YAMLError as exc:
@@ -103,6 +103,7 @@ class LearnerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
         p = declare_and_read(self, PARAMETERS)
+        p["overrides_mapping"] = self._overrides_mapping(p["overrides"])
         check_parameters(self)
         # {role}, {time}, {pid}, {node}: one params file, a results file per run and user
         p["results_file"] = expand_path(p["results_file"], node=self.get_fully_qualified_name(), role=p["role"])
@@ -144,6 +145,28 @@ class LearnerNode(Node):
                                + (f"; results to {p['results_file']}" if p["results_file"] else "")
                                + (f"; resuming from {p['checkpoint_file']} ({self.results['resumed_from']})"
                                   if self.checkpoint is not None else ""))
+
+    def _overrides_mapping(self, text: str) -> dict:
+        """``overrides`` given as a mapping in a params file (``overrides: {transfer: {m: 5}}``,
+        which rcl hands over as ``overrides.transfer.m``): declared, and nested again; {} if none.
+        The string form (``-p 'overrides:="{transfer: {m: 5}}"'``) and a mapping are not both allowed."""
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        given = getattr(self, "_parameter_overrides", None) or {}
+        mapping: dict = {}
+        for name in sorted(k for k in given if k.startswith("overrides.")):
+            desc = ParameterDescriptor(description="a key of the overrides mapping", read_only=True,
+                                       dynamic_typing=True)
+            value = self.declare_parameter(name, given[name].value, desc).value
+            *path, leaf = name.split(".")[1:]
+            d = mapping
+            for part in path:
+                d = d.setdefault(part, {})
+            d[leaf] = list(value) if isinstance(value, (list, tuple)) or hasattr(value, "tolist") else value
+        if mapping and text.strip():
+            raise ParameterError(f"parameter 'overrides': given both as a string ({text!r}) and as a mapping "
+                                 f"({mapping}); give one")
+        return mapping
 
     # ------------------------------------------------------------- checkpoints
 

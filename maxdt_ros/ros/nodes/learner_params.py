@@ -17,7 +17,9 @@ PARAMETERS = [
     Param("scenario", "", "str", "scenario name (config/experiments/<name>.yaml) or path to a scenario YAML",
           lambda v: None if v else "must name a scenario (e.g. sm_to_sm) or a YAML file"),
     Param("quick", False, "bool", "apply the scenario's quick: overrides"),
-    Param("overrides", "", "str", "YAML mapping deep-merged into the scenario (e.g. '{transfer: {m: 5}}')"),
+    Param("overrides", "", "str", "YAML mapping deep-merged into the scenario, as a string: -p "
+          "'overrides:=\"{transfer: {m: 5}}\"' (-p reads its value as YAML: the inner quotes make it a string); "
+          "in a params file a mapping works too: overrides: {transfer: {m: 5}}"),
     Param("seed", 0, "int", "the run's seed (rng_streams(seed))", lambda v: None if v >= 0 else "must be >= 0"),
     Param("simulator", "", "str", "namespace of the simulator this learner drives; empty: /source_sim, "
           "/target_sim or /baseline_sim by role"),

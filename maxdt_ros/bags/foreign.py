@@ -1,0 +1,502 @@
+"""Traces from a foreign robot's bag: its state topic and its command topic as they were recorded.
+
+A robot that is not one of this package's simulators publishes ``sensor_msgs/JointState`` (or
+``sensor_msgs/Imu``, or the package's ``StateBatch``) at its own rate and takes
+``std_msgs/Float64MultiArray`` commands (the ros2_control forward-command convention). A bag of
+it (the package's recorder, ``ros2 bag record``) holds both topics at whatever rates they had.
+:func:`robot_traces` turns that into what an aligner takes: ``(n, H+1, m)`` states and
+``(n, H, k)`` actions on the task's time step.
+
+**State.** :class:`StateMap` says how a message becomes the task's state vector: for JointState,
+a joint name per position coordinate of the task (``joints=['cart', 'pole']`` for the cart-pole's
+x and theta; the velocity coordinates ``x_dot`` / ``theta_dot`` come from the same joints'
+``velocity``), or one ``joint.position`` / ``joint.velocity`` per state coordinate
+(``state_map``); joints are looked up by name, so their order in the message does not matter.
+For Imu: roll, pitch, yaw from the orientation quaternion (ZYX) and their rates from the body
+rates (the inverse of the simulator's conversion). The controller node uses the same class on
+live messages, so a recorded and a live state are the same numbers.
+
+**Time.** The robot's time is its messages' ``header.stamp`` (its own clock, which may run faster
+than the wall: a simulator's sim time), the receive time where a stamp is zero. Commands carry
+no stamp: the action of the step from state i to state i+1 is the last command the bag received
+before state i+1 (what the robot held while it integrated that step).
+
+**Resampling.** Each segment (see below) is put on a grid of the task's ``dt`` from its first
+state: states linearly interpolated (angles unwrapped first), actions the time average of the
+held command over each grid step (exact for a piecewise-constant command, whatever the rates).
+
+**Cuts.** A trace never spans a *gap* (no state for more than ``gap_factor`` times the median
+state period), a *reset* (the robot's clock going back, or a position jump that its velocities
+do not explain: more than ``reset_tolerance`` start half-widths of the task between two
+messages), a stretch before the first command, or the ends of the *excitation segment*
+(``start_time`` / ``end_time``, seconds of robot time from the first state). Each segment is cut
+into non-overlapping traces of ``horizon`` steps; what is left over at a segment's end is dropped.
+
+Errors are :class:`BagError` naming the bag and the topic, joint or field.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .errors import BagError
+from .reader import _reader, iter_messages
+
+__all__ = ["StateMap", "StateMapError", "RobotTraces", "robot_traces", "read_robot_series", "JOINT_STATE_TYPE",
+           "IMU_TYPE", "STATE_BATCH_TYPE", "COMMAND_TYPE", "STATE_TYPES", "transfer_from_robot", "euler_rates"]
+
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
+IMU_TYPE = "sensor_msgs/msg/Imu"
+STATE_BATCH_TYPE = "maxdt_interfaces/msg/StateBatch"
+COMMAND_TYPE = "std_msgs/msg/Float64MultiArray"
+#: the short kind of each state message type
+STATE_TYPES = {JOINT_STATE_TYPE: "joint_state", IMU_TYPE: "imu", STATE_BATCH_TYPE: "state_batch"}
+
+#: what an Imu gives, by name: Euler angles (ZYX), their rates, and the body rates p, q, r
+IMU_FIELDS = ("roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate", "p", "q", "r")
+
+
+class StateMapError(ValueError):
+    """A state message that does not give the task's state: names the joint or field."""
+
+
+def _velocity_partner(names: Sequence[str], i: int) -> int | None:
+    """The index of the coordinate that is the rate of ``names[i]`` (``x`` -> ``x_dot``), else None."""
+    for suffix in ("_dot", "_rate"):
+        if names[i] + suffix in names:
+            return list(names).index(names[i] + suffix)
+    return None
+
+
+def _position_coordinates(names: Sequence[str]) -> list[int]:
+    rates = {j for i in range(len(names)) for j in [_velocity_partner(names, i)] if j is not None}
+    return [i for i in range(len(names)) if i not in rates]
+
+
+def euler_rates(roll: float, pitch: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """ZYX Euler-angle rates from body rates (the inverse of the simulator's ``body_rates``)."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    cp = math.cos(pitch)
+    if abs(cp) < 1e-9:
+        cp = math.copysign(1e-9, cp)
+    tp = math.sin(pitch) / cp
+    return (p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp)
+
+
+def _euler(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """ZYX roll, pitch, yaw of a unit quaternion."""
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    sp = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
+    pitch = math.asin(sp)
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class StateMap:
+    """How one state message becomes the task's state vector (m values, in the task's order).
+
+    ``kind``: ``joint_state``, ``imu`` or ``state_batch``. ``sources``: one entry per state
+    coordinate: ``(joint, "position" | "velocity")`` for JointState, an :data:`IMU_FIELDS` name
+    for Imu; unused for StateBatch. Build one with :meth:`for_task`.
+    """
+
+    def __init__(self, kind: str, state_names: Sequence[str], sources: Sequence, topic: str = "") -> None:
+        if kind not in STATE_TYPES.values():
+            raise ValueError(f"state message kind must be one of {', '.join(STATE_TYPES.values())}, got {kind!r}")
+        self.kind = kind
+        self.state_names = list(state_names)
+        self.m = len(self.state_names)
+        self.sources = list(sources)
+        self.topic = topic
+        self._names_key = None  # the JointState name list the index below was built for
+        self._index: list[tuple[int, str]] = []
+
+    @classmethod
+    def for_task(cls, kind: str, state_names: Sequence[str], *, joints: Sequence[str] | None = None,
+                 state_map: Sequence[str] | None = None, topic: str = "") -> "StateMap":
+        """The map for a task with ``state_names`` (e.g. a system's).
+
+        JointState: ``state_map`` (one ``joint.position`` / ``joint.velocity`` per state
+        coordinate) or ``joints`` (one joint per position coordinate, in the task's order; the rate
+        coordinates take the same joint's velocity). Imu: ``state_map`` (an :data:`IMU_FIELDS`
+        name per coordinate) or, for a 6-state task, roll, pitch, yaw and their rates.
+        """
+        names = list(state_names)
+        if kind == "state_batch":
+            return cls(kind, names, [], topic)
+        if kind == "imu":
+            fields = list(state_map) if state_map else (["roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate"]
+                                                        if len(names) == 6 else None)
+            if fields is None:
+                raise StateMapError(f"an Imu gives roll, pitch, yaw and rates; the task's {len(names)} states "
+                                    f"({', '.join(names)}) need a state_map naming one of {', '.join(IMU_FIELDS)} each")
+            if len(fields) != len(names):
+                raise StateMapError(f"state_map has {len(fields)} entries, the task has {len(names)} states "
+                                    f"({', '.join(names)})")
+            bad = [f for f in fields if f not in IMU_FIELDS]
+            if bad:
+                raise StateMapError(f"state_map entry {bad[0]!r}: an Imu gives {', '.join(IMU_FIELDS)}")
+            return cls(kind, names, fields, topic)
+        if state_map:
+            if len(state_map) != len(names):
+                raise StateMapError(f"state_map has {len(state_map)} entries, the task has {len(names)} states "
+                                    f"({', '.join(names)})")
+            sources = []
+            for entry in state_map:
+                joint, _, field = str(entry).rpartition(".")
+                if not joint or field not in ("position", "velocity"):
+                    raise StateMapError(f"state_map entry {entry!r}: expected '<joint>.position' or '<joint>.velocity'")
+                sources.append((joint, field))
+            return cls(kind, names, sources, topic)
+        if not joints:
+            raise StateMapError(f"a JointState needs joints (one joint name per position coordinate: "
+                                f"{', '.join(names[i] for i in _position_coordinates(names))}) or a state_map")
+        pos = _position_coordinates(names)
+        if len(joints) != len(pos):
+            raise StateMapError(f"joints has {len(joints)} names, the task has {len(pos)} position coordinates "
+                                f"({', '.join(names[i] for i in pos)})")
+        sources: list = [None] * len(names)
+        for joint, i in zip(joints, pos):
+            sources[i] = (str(joint), "position")
+            j = _velocity_partner(names, i)
+            if j is not None:
+                sources[j] = (str(joint), "velocity")
+        return cls(kind, names, sources, topic)
+
+    def describe(self) -> str:
+        if self.kind == "state_batch":
+            return "StateBatch (env 0)"
+        if self.kind == "imu":
+            return ", ".join(f"{n} <- imu.{s}" for n, s in zip(self.state_names, self.sources))
+        return ", ".join(f"{n} <- {j}.{f}" for n, (j, f) in zip(self.state_names, self.sources))
+
+    def _where(self) -> str:
+        return f" on {self.topic}" if self.topic else ""
+
+    def __call__(self, msg) -> np.ndarray:
+        """The state vector (m,) of one message; :class:`StateMapError` naming what is missing."""
+        if self.kind == "joint_state":
+            return self._joint_state(msg)
+        if self.kind == "imu":
+            return self._imu(msg)
+        return self._state_batch(msg)
+
+    def _joint_state(self, msg) -> np.ndarray:
+        names = tuple(msg.name)
+        if names != self._names_key:
+            index = {n: i for i, n in enumerate(names)}
+            idx = []
+            for coord, (joint, field) in zip(self.state_names, self.sources):
+                if joint not in index:
+                    raise StateMapError(f"JointState{self._where()} has no joint {joint!r} (state coordinate "
+                                        f"{coord}); its joints: {', '.join(names) or 'none'}")
+                idx.append((index[joint], field))
+            self._names_key, self._index = names, idx
+        pos, vel = msg.position, msg.velocity
+        out = np.empty(self.m)
+        for c, (i, field) in enumerate(self._index):
+            arr = pos if field == "position" else vel
+            if i >= len(arr):
+                raise StateMapError(f"JointState{self._where()}: {field} has {len(arr)} values for "
+                                    f"{len(self._names_key)} joints; joint {self._names_key[i]!r} (state coordinate "
+                                    f"{self.state_names[c]}) has no {field}")
+            out[c] = arr[i]
+        return out
+
+    def _imu(self, msg) -> np.ndarray:
+        o, w = msg.orientation, msg.angular_velocity
+        roll, pitch, yaw = _euler(o.x, o.y, o.z, o.w)
+        p, q, r = w.x, w.y, w.z
+        rr, pr, yr = euler_rates(roll, pitch, p, q, r)
+        vals = {"roll": roll, "pitch": pitch, "yaw": yaw, "roll_rate": rr, "pitch_rate": pr, "yaw_rate": yr,
+                "p": p, "q": q, "r": r}
+        return np.array([vals[f] for f in self.sources], dtype=np.float64)
+
+    def _state_batch(self, msg) -> np.ndarray:
+        n, m = int(msg.n), int(msg.m)
+        if m != self.m:
+            raise StateMapError(f"StateBatch{self._where()} has m = {m} states, the task has {self.m} "
+                                f"({', '.join(self.state_names)})")
+        if n < 1 or len(msg.states) < m:
+            raise StateMapError(f"StateBatch{self._where()} holds no state (n = {n})")
+        names = list(msg.state_names)
+        if names and names != self.state_names:
+            raise StateMapError(f"StateBatch{self._where()}: state_names {names} are not the task's {self.state_names}")
+        return np.asarray(msg.states[:m], dtype=np.float64)
+
+
+def stamp_seconds(msg) -> float | None:
+    """``header.stamp`` in seconds, None when the message has no header or a zero stamp."""
+    h = getattr(msg, "header", None)
+    if h is None:
+        return None
+    t = float(h.stamp.sec) + 1e-9 * float(h.stamp.nanosec)
+    return t if t > 0 else None
+
+
+class RobotSeries(NamedTuple):
+    """The raw state and command series of a bag (robot time in seconds, first state at 0)."""
+
+    t: np.ndarray  # (N,) robot time of each state
+    states: np.ndarray  # (N, m)
+    actions: np.ndarray  # (N-1, k) the command held over each step i -> i+1 (NaN: none yet)
+    commands: int  # command messages read
+    path: str
+
+
+def _topics(p: Path) -> dict[str, str]:
+    reader = _reader(p)
+    try:
+        return {c.topic: c.msgtype for c in reader.connections}
+    finally:
+        reader.close()
+
+
+def read_robot_series(bag, state_topic: str, command_topic: str, state_map_args: dict, state_names: Sequence[str],
+                      k: int) -> RobotSeries:
+    """The states (with their robot times) and the commands of a bag, the command of each step
+    attached (see the module docstring); BagError naming the topic, joint or field."""
+    p = Path(bag)
+    topics = _topics(p)
+    listing = ", ".join(f"{t} ({ty})" for t, ty in sorted(topics.items())) or "none"
+    if state_topic not in topics:
+        raise BagError(f"{p}: no state topic {state_topic} in the bag (topics: {listing})")
+    if command_topic not in topics:
+        raise BagError(f"{p}: no command topic {command_topic} in the bag (topics: {listing}); the aligner needs "
+                       f"the actions: record the robot's command topic too")
+    kind = STATE_TYPES.get(topics[state_topic])
+    if kind is None:
+        raise BagError(f"{p}: state topic {state_topic} is {topics[state_topic]}, expected one of "
+                       f"{', '.join(STATE_TYPES)}")
+    if topics[command_topic] != COMMAND_TYPE:
+        raise BagError(f"{p}: command topic {command_topic} is {topics[command_topic]}, expected {COMMAND_TYPE}")
+    try:
+        smap = StateMap.for_task(kind, state_names, topic=state_topic, **state_map_args)
+    except StateMapError as exc:
+        raise BagError(f"{p}: {exc}") from None
+    t_state, bag_state, states = [], [], []
+    bag_cmd, cmds = [], []
+    for topic, _, ts, msg in iter_messages(p, [state_topic, command_topic]):
+        if topic == command_topic:
+            data = np.asarray(msg.data, dtype=np.float64)
+            if data.size != k:
+                raise BagError(f"{p}: command {len(cmds)} on {command_topic} has {data.size} values in data, the "
+                               f"task takes k = {k} actions")
+            bag_cmd.append(ts)
+            cmds.append(data)
+            continue
+        try:
+            s = smap(msg)
+        except StateMapError as exc:
+            raise BagError(f"{p}: state message {len(states)}: {exc}") from None
+        stamp = stamp_seconds(msg)
+        t_state.append(stamp if stamp is not None else ts * 1e-9)
+        bag_state.append(ts)
+        states.append(s)
+    if not states:
+        raise BagError(f"{p}: the state topic {state_topic} holds no messages")
+    if not cmds:
+        raise BagError(f"{p}: the command topic {command_topic} holds no messages")
+    t = np.asarray(t_state, dtype=np.float64)
+    S = np.asarray(states, dtype=np.float64)
+    # the action of step i -> i+1: the last command received before state i+1
+    bag_state_ns, bag_cmd_ns = np.asarray(bag_state), np.asarray(bag_cmd)
+    C = np.asarray(cmds)
+    j = np.searchsorted(bag_cmd_ns, bag_state_ns[1:], side="left") - 1
+    A = np.where((j >= 0)[:, None], C[np.maximum(j, 0)], np.nan)
+    return RobotSeries(t=t - t[0], states=S, actions=A, commands=len(cmds), path=str(p))
+
+
+class RobotTraces(NamedTuple):
+    """Traces cut from a robot's bag, on the task's time step. Unpacks as ``states, actions, *rest``."""
+
+    states: np.ndarray  # (n, H+1, m)
+    actions: np.ndarray  # (n, H, k)
+    dt: float
+    duration: float  # robot seconds of state in the bag (first to last state)
+    used: float  # robot seconds inside the traces
+    segments: int  # uncut stretches found
+    cuts: dict  # reason -> count
+    state_rate: float  # median state messages per robot second
+    commands: int
+    path: str
+    state_map: str
+
+    @property
+    def n(self) -> int:
+        return int(self.states.shape[0])
+
+
+def _segments(series: RobotSeries, names: Sequence[str], angles: Sequence[int], spread: np.ndarray,
+              gap_factor: float, reset_tolerance: float, start_time: float, end_time: float | None):
+    """Index ranges [a, b] (inclusive) of uncut stretches, and the count of each cut reason."""
+    t, S, A = series.t, series.states, series.actions
+    n = len(t)
+    cuts = {"gap": 0, "reset": 0, "no_command": 0, "non_finite": 0}
+    if n < 2:
+        return [], cuts, float("nan")
+    dts = np.diff(t)
+    period = float(np.median(dts[dts > 0])) if np.any(dts > 0) else float("nan")
+    bad = np.zeros(n - 1, dtype=bool)  # step i -> i+1 may not be inside a trace
+    gap = ~(dts <= gap_factor * period)
+    back = dts <= 0
+    jump = np.zeros(n - 1, dtype=bool)
+    for i in _position_coordinates(names):
+        v = _velocity_partner(names, i)
+        d = np.diff(S[:, i])
+        if i in angles:
+            d = (d + math.pi) % (2 * math.pi) - math.pi
+        pred = 0.5 * (S[:-1, v] + S[1:, v]) * dts if v is not None else 0.0
+        tol = reset_tolerance * max(float(spread[i]), 1e-9)
+        if v is None:
+            tol = max(tol, 0.0) * 4.0  # no rate to predict the step: only big jumps count
+        jump |= np.abs(d - pred) > tol
+    nocmd = np.isnan(A).any(axis=1)
+    finite = np.isfinite(S).all(axis=1)
+    nonfin = ~(finite[:-1] & finite[1:]) | ~np.isfinite(np.nan_to_num(A, nan=0.0)).all(axis=1)
+    window = (t[:-1] < start_time) | ((t[1:] > end_time) if end_time is not None else False)
+    for name, mask in (("gap", gap & ~back), ("reset", back | (jump & ~gap)), ("no_command", nocmd),
+                       ("non_finite", nonfin)):
+        # count stretches, not steps
+        cuts[name] = int(np.sum(mask & ~np.concatenate([[False], mask[:-1]])))
+        bad |= mask
+    bad |= window
+    segs, a = [], None
+    for i in range(n - 1):
+        if not bad[i]:
+            if a is None:
+                a = i
+        elif a is not None:
+            segs.append((a, i))
+            a = None
+    if a is not None:
+        segs.append((a, n - 1))
+    return segs, cuts, period
+
+
+def _resample(t: np.ndarray, S: np.ndarray, A: np.ndarray, dt: float, angles: Sequence[int]):
+    """States on the grid t[0] + j dt (linear, angles unwrapped) and the mean held action per grid step."""
+    S = S.copy()
+    for i in angles:
+        S[:, i] = np.unwrap(S[:, i])
+    steps = int(math.floor((t[-1] - t[0]) / dt + 1e-9))
+    if steps < 1:
+        return None, None
+    grid = t[0] + dt * np.arange(steps + 1)
+    states = np.stack([np.interp(grid, t, S[:, c]) for c in range(S.shape[1])], axis=1)
+    # ∫ a dt of the piecewise-constant command (A[i] held over [t_i, t_{i+1}])
+    cum = np.concatenate([np.zeros((1, A.shape[1])), np.cumsum(A * np.diff(t)[:, None], axis=0)])
+    integral = np.stack([np.interp(grid, t, cum[:, c]) for c in range(A.shape[1])], axis=1)
+    actions = np.diff(integral, axis=0) / dt
+    for i in angles:
+        states[:, i] = (states[:, i] + math.pi) % (2 * math.pi) - math.pi
+    return states, actions
+
+
+def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: Sequence[str] | None = None,
+                 state_map: Sequence[str] | None = None, horizon: int = 25, dt: float | None = None,
+                 start_time: float = 0.0, end_time: float | None = None, gap_factor: float = 3.0,
+                 reset_tolerance: float = 0.5, min_traces: int = 2, max_traces: int | None = None) -> RobotTraces:
+    """Traces of the robot in ``bag`` on the task's time step (``system.dt`` unless ``dt``), ``horizon``
+    steps each, cut at gaps, resets and the excitation segment (see the module docstring).
+
+    ``system``: the target task (a :class:`~maxdt_ros.core.systems.System`): its state names, dt,
+    start spread (the reset tolerance's unit) and action dimension. A bag that gives fewer than
+    ``min_traces`` traces (or fewer samples than a linear model of the task needs) is a BagError
+    saying how much robot time it held and how much is needed.
+    """
+    names, k = list(system.state_names), int(system.action_dim)
+    angles = list(getattr(system, "angle_indices", ()))
+    dt = float(dt or system.dt)
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt must be > 0, got {dt!r}")
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon!r}")
+    series = read_robot_series(bag, state_topic, command_topic, {"joints": joints, "state_map": state_map}, names, k)
+    segs, cuts, period = _segments(series, names, angles, np.asarray(system.start_spread, float), gap_factor,
+                                   reset_tolerance, start_time, end_time)
+    out_s, out_a, used = [], [], 0.0
+    for a, b in segs:
+        sl = slice(a, b + 1)
+        st, ac = _resample(series.t[sl], series.states[sl], series.actions[a:b], dt, angles)
+        if st is None:
+            continue
+        for j in range(0, len(ac) - horizon + 1, horizon):
+            out_s.append(st[j:j + horizon + 1])
+            out_a.append(ac[j:j + horizon])
+            used += horizon * dt
+    duration = float(series.t[-1]) if len(series.t) else 0.0
+    smap = StateMap.for_task(STATE_TYPES[_topics(Path(bag))[state_topic]], names, joints=joints,
+                             state_map=state_map).describe()
+    n = len(out_s)
+    if max_traces is not None:
+        out_s, out_a, n = out_s[:max_traces], out_a[:max_traces], min(n, max_traces)
+    need_samples = 4 * (len(names) + k + 1)
+    if n < max(min_traces, 1) or n * horizon < need_samples:
+        need = max(min_traces, -(-need_samples // horizon))
+        raise BagError(f"{series.path}: too short to align: {duration:.2f} s of robot time on {state_topic} "
+                       f"({len(series.t)} states, {series.commands} commands on {command_topic}) gave {n} traces of "
+                       f"{horizon} steps of {dt:g} s in {len(segs)} uncut segments (cuts: "
+                       f"{', '.join(f'{c} {r}' for r, c in cuts.items() if c) or 'none'}); at least {need} traces "
+                       f"({need * horizon * dt:.2f} s of uncut, commanded robot time) are needed")
+    rate = 1.0 / period if period and period > 0 else float("nan")
+    return RobotTraces(states=np.asarray(out_s), actions=np.asarray(out_a), dt=dt, duration=duration, used=used,
+                       segments=len(segs), cuts=cuts, state_rate=rate, commands=series.commands, path=series.path,
+                       state_map=smap)
+
+
+def _mapped_policy(source_policy, mapping, action_map=None, sigma=None):
+    """The target policy a_T = C · π*_S(χ_S⁺ s_T) as a ``state_bias`` LinearGaussianPolicy.
+
+    A private stand-in for ``core.transfer.mapped_policy`` (being written; switch to it and delete
+    this once it exists). With π*_S(x) = K_S x + b_S (``state`` or ``state_bias`` features) and
+    χ_S⁺ with offsets, x = o_S + χ⁺ (s_T − o_T): a_T = C K_S χ⁺ s_T + C (K_S (o_S − χ⁺ o_T) + b_S).
+    ``action_map``: C (k_T × k_S); default the identity (equal action counts only).
+    """
+    from ..core.policy import LinearGaussianPolicy
+
+    m_s = mapping.source_dim
+    theta = np.asarray(source_policy.theta, dtype=np.float64)
+    if source_policy.features not in ("state", "state_bias") or theta.shape[0] < m_s:
+        raise ValueError(f"the source policy's features {source_policy.features!r} are not linear in the state")
+    K = theta[:m_s].T  # (k_S, m_S)
+    b = theta[m_s] if source_policy.features == "state_bias" else np.zeros(theta.shape[1])
+    k_s = K.shape[0]
+    C = np.eye(k_s) if action_map is None else np.asarray(action_map, dtype=np.float64)
+    if C.ndim != 2 or C.shape[1] != k_s:
+        raise ValueError(f"action map: expected shape (k_T, {k_s}), got {C.shape}")
+    P = np.asarray(mapping.chi_s_pinv)
+    gain = C @ K @ P  # (k_T, m_T)
+    bias = C @ (K @ (np.asarray(mapping.source_offset) - P @ np.asarray(mapping.target_offset)) + b)
+    sig = np.asarray(source_policy.sigma if sigma is None else sigma, dtype=np.float64)
+    sig = np.broadcast_to(sig if sig.size in (1, C.shape[0]) else sig[:1], (C.shape[0],))
+    return LinearGaussianPolicy(np.vstack([gain.T, bias[None, :]]), sig, "state_bias")
+
+
+def transfer_from_robot(source, source_system, source_policy, target: RobotTraces, target_system, cfg=None):
+    """Lines 1-2 on a robot's traces, then the transferred policy a_T = C · π*_S(χ_S⁺ s_T):
+    ``(mapping, policy)``. ``source``: core ``Traces`` (states and actions) of π*_S on the source
+    task; C is the aligner's ``action_map`` where it reports one (``dynamics``), else the identity."""
+    from ..core.align import Traces
+    from ..core.transfer import TransferConfig, learn_mapping
+
+    cfg = cfg or TransferConfig()
+    try:
+        mapping = learn_mapping(source, Traces(target.states, target.actions), cfg, source_system, target_system,
+                                source_policy=source_policy)
+    except ValueError as exc:
+        raise BagError(f"aligning {target.path} ({target.n} traces): {exc}") from None
+    C = mapping.metadata.get("action_map")
+    if C is None and source_system.action_dim != target_system.action_dim:
+        raise BagError(f"the aligner {mapping.metadata.get('aligner')!r} gives no action map, and the source "
+                       f"has {source_system.action_dim} actions, the robot {target_system.action_dim}: use "
+                       f"aligner dynamics")
+    policy = _mapped_policy(source_policy, mapping, C, cfg.sigma)
+    mapping.metadata.update({"target_bag": target.path, "target_traces": target.n, "target_dt": target.dt,
+                             "target_robot_seconds": target.duration, "target_used_seconds": target.used,
+                             "target_cuts": dict(target.cuts), "target_state_map": target.state_map})
+    return mapping, policy

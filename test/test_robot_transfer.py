@@ -1,0 +1,169 @@
+"""Transfer to a robot this package did not write (issue 18), end to end.
+
+The robots are test/foreign_robots.py: rclpy, sensor_msgs and std_msgs only, their own physics,
+rate and clock (robot time runs ``RTF`` times faster than the wall). For the cart-pole: record it
+with the package's recorder under random excitation, align from the bag with ``maxdt align``
+(cp_to_cp's source task and π*_S), run the transferred policy with the controller node on a fresh
+robot and compare its closed-loop cost, episode by episode from the same start states, with the
+robot's own LQR run by the same controller. The same for the Imu attitude robot (qr_to_qr's source).
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags", reason="rosbags is not installed")
+
+from ros_util import REPO, Graph, graph  # noqa: E402,F401  (fixture)
+
+from std_msgs.msg import String  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import foreign_robots  # noqa: E402
+
+ROBOT = str(Path(__file__).resolve().parent / "foreign_robots.py")
+RTF = 4.0  # robot seconds per wall second
+START_TIMEOUT = 30.0
+
+
+def robot_lqr_gain(phys, dt: float) -> np.ndarray:
+    """The robot's own discrete LQR gain u = -K s at its step dt, from its own physics (numerical
+    linearisation of one RK4 step at the upright / level state)."""
+    import scipy.linalg
+
+    m, k = len(phys.names), phys.k
+    step = lambda s, a: np.array(foreign_robots.rk4(phys.f, list(s), list(a), dt))  # noqa: E731
+    z, u, eps = np.zeros(m), np.zeros(k), 1e-6
+    A = np.stack([(step(z + eps * e, u) - step(z - eps * e, u)) / (2 * eps) for e in np.eye(m)], axis=1)
+    B = np.stack([(step(z, u + eps * e) - step(z, u - eps * e)) / (2 * eps) for e in np.eye(k)], axis=1)
+    Q, R = np.diag(phys.Q), np.diag(phys.R)
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def start_robot(g: Graph, kind: str, ns: str, label: str, **params):
+    args = [sys.executable, ROBOT, kind, "--ros-args", "-r", f"__ns:={ns}", "-p", f"realtime_factor:={RTF}"]
+    for key, value in params.items():
+        args += ["-p", f"{key}:={json.dumps(value) if not isinstance(value, bool) else str(value).lower()}"]
+    return g.run_command(args, label=label)
+
+
+def episodes_of(g: Graph, topic: str) -> list:
+    got: list = []
+    g.node.create_subscription(String, topic, lambda m: got.append(json.loads(m.data)), foreign_robots.EPISODES_QOS)
+    return got
+
+
+def record(g: Graph, tmp_path: Path, kind: str, ns: str, state_topic: str, state_type: str, k: int, sigma: float,
+           robot_seconds: float) -> Path:
+    """Record ``robot_seconds`` of the robot under random excitation with the package's recorder."""
+    bag = tmp_path / f"{kind}_bag"
+    robot = start_robot(g, kind, ns, f"{kind}_robot_rec", seed=1)
+    rec = g.start("recorder", namespace="/rec", label=f"{kind}_recorder",
+                  parameters={"output": str(bag), "topics": [state_topic, f"{ns}/command"],
+                              "types": [state_type, "std_msgs/msg/Float64MultiArray"], "flush_period": 1.0})
+    g.wait_until(lambda: g.node.count_subscribers(state_topic) >= 1 and g.node.count_subscribers(f"{ns}/command") >= 2,
+                 START_TIMEOUT, "the recorder and the robot to subscribe")
+    exc = g.run_command([sys.executable, ROBOT, "exciter", "--ros-args", "-r", "__ns:=/exc", "-p",
+                         f"topic:={ns}/command", "-p", f"k:={k}", "-p", f"sigma:={sigma}", "-p",
+                         f"hold:={0.1 / RTF}", "-p", "seed:=3"], label=f"{kind}_exciter")
+    eps = episodes_of(g, f"{ns}/episodes")
+    clock = {"t": None, "t0": None}
+
+    def on_state(msg):
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        clock["t0"] = t if clock["t0"] is None else clock["t0"]
+        clock["t"] = t
+
+    from rclpy.qos import qos_profile_sensor_data
+
+    msg_type = foreign_robots.JointState if state_type.endswith("JointState") else foreign_robots.Imu
+    g.node.create_subscription(msg_type, state_topic, on_state, qos_profile_sensor_data)
+    g.wait_until(lambda: eps, START_TIMEOUT, "the excited robot's first episode")  # it moves
+    g.wait_until(lambda: clock["t"] is not None and clock["t"] - clock["t0"] >= robot_seconds,
+                 START_TIMEOUT + robot_seconds / RTF * 3, f"{robot_seconds} s of robot time")
+    for p in (exc, rec, robot):
+        p.send_signal(2)
+    assert rec.proc.wait(timeout=30) == 0, rec.log_text(3000)
+    for p in (exc, robot):
+        p.proc.wait(timeout=30)
+    return bag
+
+
+def run_controller(g: Graph, kind: str, ns: str, policy_file: Path, label: str, episodes: int, extra: dict):
+    """Episode costs of ``policy_file`` on a fresh robot (seed 7: the same start states every time)."""
+    eps = episodes_of(g, f"{ns}/episodes")
+    robot = start_robot(g, kind, ns, f"{label}_robot", seed=7, episode_seconds=4.0, wait_for_command=True)
+    ctl = g.start("controller", namespace=f"/{label}", label=f"{label}_controller",
+                  parameters={"policy_file": str(policy_file), "command_topic": f"{ns}/command", **extra})
+    g.wait_until(lambda: len(eps) >= episodes, START_TIMEOUT + episodes * 4.0 / RTF * 4,
+                 f"{episodes} episodes of {label}", procs=[robot, ctl])
+    topic = f"/{label}/controller/status"
+    status = g.wait_until(lambda: (d := g.latest_json(topic)) is not None and d["commands"] > 0 and d, 10.0,
+                          f"{topic} with commands", procs=[robot, ctl])
+    for p in (ctl, robot):
+        p.send_signal(2)
+    for p in (ctl, robot):
+        p.proc.wait(timeout=30)
+    return eps[:episodes], status
+
+
+def lqr_policy_file(tmp_path: Path, phys, dt: float, system: str) -> Path:
+    from maxdt_ros.core.policy import LinearGaussianPolicy
+    from maxdt_ros.core.policy_file import save_policy
+
+    K = robot_lqr_gain(phys, dt)
+    pol = LinearGaussianPolicy(np.vstack([-K.T, np.zeros((1, phys.k))]), 1.0)
+    return save_policy(tmp_path / "lqr_policy.json", pol, system=system, action_limit=phys.limit)
+
+
+def test_foreign_robots_use_no_maxdt_ros():
+    tree = ast.parse(Path(ROBOT).read_text())
+    mods = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    mods |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert "maxdt_ros" not in mods and "maxdt_interfaces" not in mods
+    assert mods <= {"__future__", "json", "math", "random", "sys", "rclpy", "sensor_msgs", "std_msgs"}, mods
+
+
+def _align(tmp_path: Path, bag: Path, config: str, state_topic: str, extra: list) -> tuple[Path, dict]:
+    import subprocess
+
+    policy = tmp_path / "policy.json"
+    cmd = [sys.executable, "-m", "maxdt_ros.cli", "align", "--config", config, "--target-bag", str(bag),
+           "--target-state-topic", state_topic, "--target-command-topic", state_topic.rsplit("/", 1)[0] + "/command",
+           "--out", str(tmp_path / "mapping.npz"), "--policy-out", str(policy), *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return policy, json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_cart_pole_robot_record_align_control_within_2x_lqr(graph, tmp_path):
+    g = graph
+    phys = foreign_robots.CartPolePhysics()
+    robot_seconds = 40.0
+    bag = record(g, tmp_path, "cart_pole", "/robot", "/robot/joint_states", "sensor_msgs/msg/JointState", 1, 3.0,
+                 robot_seconds)
+    policy, summary = _align(tmp_path, bag, "config/experiments/cp_to_cp.yaml", "/robot/joint_states",
+                             ["--joints", "cart", "pole"])
+    assert summary["robot_seconds"] <= 120.0 and summary["traces"] >= 10, summary
+    joint = {"state_topic": "/robot/joint_states", "joints": ["cart", "pole"]}
+    mine, st_mine = run_controller(g, "cart_pole", "/robot", policy, "transferred", 5, joint)
+    lqr, st_lqr = run_controller(g, "cart_pole", "/robot", lqr_policy_file(tmp_path, phys, 1.0 / 100, "cart_pole"),
+                                 "lqr", 5, joint)
+    assert [e["start"] for e in mine] == [e["start"] for e in lqr]
+    j_mine, j_lqr = np.mean([e["cost"] for e in mine]), np.mean([e["cost"] for e in lqr])
+    report = {"robot_seconds": summary["robot_seconds"], "traces": summary["traces"], "cost": j_mine,
+              "lqr_cost": j_lqr, "ratio": j_mine / j_lqr, "falls": sum(e["fell"] for e in mine),
+              "action_map": summary["action_map"], "gain": summary["gain"], "lqr_gain": (-robot_lqr_gain(
+                  phys, 0.01)).tolist(), "latency_p99_ms": st_mine["latency_p99_ms"]}
+    print(json.dumps(report))
+    (tmp_path / "report.json").write_text(json.dumps(report))
+    assert not any(e["fell"] for e in mine), report
+    assert j_mine <= 2.0 * j_lqr, report
