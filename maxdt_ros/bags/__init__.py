@@ -35,7 +35,7 @@ from .digests import batch_digest, trajectory_digests
 from .errors import BagError
 from .info import bag_info
 from .reader import bag_paths, iter_messages, run_bags, trajectory_topics
-from .traces import POLICY_TYPE, Traces, read_policy, read_traces
+from .traces import POLICY_TYPE, Traces, check_readable, read_policy, read_traces
 from .typestore import INTERFACE_PACKAGE, TRAJECTORY_TYPE, interface_msg_dirs, make_typestore, normalize_type
 from .writer import STORAGES, BagWriter, make_qos, serialize_trajectories, write_traces
 
@@ -61,6 +61,7 @@ __all__ = [
     "serialize_trajectories",
     "write_traces",
     "read_policy",
+    "check_readable",
     "make_qos",
     "align_from_bags",
 ]

@@ -58,6 +58,8 @@ def _batch_arrays(p: Path, topic: str, index: int, msg) -> dict:
 
     if n < 1 or m < 1:
         raise BagError(f"{where}: empty batch (n={n}, m={m})")
+    if int(msg.iteration) > (1 << 63) - 1:  # stored as int64 (and by every numpy reader)
+        raise BagError(f"{where}: iteration {int(msg.iteration)} does not fit an int64")
     names = list(msg.state_names)
     if names and len(names) != m:
         raise BagError(f"{where}: {len(names)} state_names for m = {m}")
@@ -193,8 +195,6 @@ def read_policy(bag_path, role: str | None = None, *, topic: str | None = None):
     :class:`~maxdt_ros.core.policy.LinearGaussianPolicy`, with ``(system, role, iteration)``:
     e.g. the source optimal policy π*_S recorded by a source learner, for a transfer without a
     live source learner."""
-    from ..core.policy import LinearGaussianPolicy
-
     p = Path(bag_path)
     reader = _reader(p)
     try:
@@ -213,13 +213,27 @@ def read_policy(bag_path, role: str | None = None, *, topic: str | None = None):
     if last is None:
         raise BagError(f"{p}: no policy with role={role!r} (roles in the bag: {', '.join(sorted(roles)) or 'none'})")
     tp, msg = last
+    return _policy_of(p, tp, msg), str(msg.system), str(msg.role), int(msg.iteration)
+
+
+def _policy_of(p, tp: str, msg):
+    from ..core.policy import LinearGaussianPolicy
+
     theta = np.asarray(msg.theta, dtype=np.float64)
     if theta.size != int(msg.n_features) * int(msg.k) or len(msg.sigma) != int(msg.k):
         raise BagError(f"{p}: PolicyParameters on {tp}: theta has {theta.size} values for n_features={msg.n_features}, "
                        f"k={msg.k} (sigma {len(msg.sigma)})")
     try:
-        policy = LinearGaussianPolicy(theta.reshape(int(msg.n_features), int(msg.k)),
-                                      np.asarray(msg.sigma, dtype=np.float64), str(msg.feature_map) or "state_bias")
+        return LinearGaussianPolicy(theta.reshape(int(msg.n_features), int(msg.k)),
+                                    np.asarray(msg.sigma, dtype=np.float64), str(msg.feature_map) or "state_bias")
     except ValueError as exc:
         raise BagError(f"{p}: PolicyParameters on {tp}: {exc}") from None
-    return policy, str(msg.system), str(msg.role), int(msg.iteration)
+
+
+def check_readable(msgtype: str, msg, where: str = "message", topic: str = "") -> None:
+    """Raise BagError if :func:`read_traces` / :func:`read_policy` would refuse ``msg`` (a decoded
+    message of ``msgtype``) in a bag: the recorder writes nothing its own reader cannot read back."""
+    if msgtype == TRAJECTORY_TYPE:
+        _batch_arrays(where, topic, 0, msg)
+    elif msgtype == POLICY_TYPE:
+        _policy_of(where, topic, msg)

@@ -7,6 +7,15 @@ setter iterate element by element: ~200 µs), and ``np.frombuffer(field, float64
 one back (a copy is taken so the array outlives the message). Every decoder checks the sizes the
 message claims against the data it carries and raises :class:`ConversionError` naming the field.
 
+**Every check of what a node takes in lives here** (issue 19): sizes against the data (each size
+at most :data:`MAX_DIM`, so that an empty array claiming ``n = 0, horizon = 2^32 - 1`` is refused,
+not reshaped), iterations that fit an int64 (:data:`MAX_ITERATION`, as bags store them), values
+finite and within :data:`MAX_ABS_TRACE` (traces: past ~1e154 the aligners' squared distances
+overflow) or :data:`MAX_ABS_STATE` (reset states: no task starts near it; a simulator also refuses
+a start whose first step is not finite), the JSON of a simulator ``description``
+(:func:`parse_description`) and learning progress (:func:`progress_to_dict` with ``expect``).
+``test/test_fuzz.py`` throws malformed messages of every kind at every node's inputs.
+
 Conventions are those of the .msg files in ``msg_defs/msg``: row-major arrays, ``n`` environments
 or trajectories, ``m`` state dims, ``k`` action dims, ``H`` steps.
 """
@@ -26,6 +35,7 @@ from maxdt_interfaces.msg import (CommandBatch, InterStateMapping as MappingMsg,
 from maxdt_interfaces.srv import Reset
 
 from ..core.mapping import InterStateMapping
+from .nodes.simulator_params import MAX_BATCH  # the simulator's batch_size parameter has the same bound
 from ..core.pg import Rollouts
 from ..core.policy import LinearGaussianPolicy
 
@@ -48,7 +58,31 @@ __all__ = [
     "msg_to_policy",
     "progress_to_msg",
     "progress_to_dict",
+    "parse_description",
+    "check_batch_size",
+    "check_trace_states",
+    "MAX_DIM",
+    "MAX_ITERATION",
+    "MAX_ABS_TRACE",
+    "MAX_ABS_STATE",
+    "MAX_BATCH",
+    "MAX_TEXT",
+    "PROGRESS_PHASES",
 ]
+
+#: no size field of a message (n, horizon, m, k, ...) may exceed this (2^24): larger claims are
+#: refused before any array is shaped (an empty array "of" 2^32 x 2^32 states is not reshaped)
+MAX_DIM = 1 << 24
+#: iterations are uint64 on the wire; bags and numpy store them as int64
+MAX_ITERATION = (1 << 63) - 1
+#: the largest |value| of a trace state accepted for alignment (squared distances stay finite)
+MAX_ABS_TRACE = 1e100
+#: the largest |value| of a reset state a simulator accepts
+MAX_ABS_STATE = 1e6
+#: the longest string field taken from a message (role, phase, system, ...)
+MAX_TEXT = 256
+#: the phases a learner's LearningProgress may carry
+PROGRESS_PHASES = ("source", "transfer_init", "target", "baseline", "done")
 
 
 class ConversionError(ValueError):
@@ -69,6 +103,9 @@ def f64(x) -> array.array:
 
 def from_f64(values, shape: tuple[int, ...], what: str) -> np.ndarray:
     """A float64 ndarray of ``shape`` from a ``float64[]`` field; the size must match exactly."""
+    for d in shape:
+        if not 0 <= d <= MAX_DIM:
+            raise ConversionError(f"{what}: shape {shape}: each size must be in [0, {MAX_DIM}]")
     want = math.prod(shape)
     if isinstance(values, array.array) and values.typecode == "d":
         arr = np.frombuffer(values, dtype=np.float64) if len(values) else np.empty(0)
@@ -77,6 +114,34 @@ def from_f64(values, shape: tuple[int, ...], what: str) -> np.ndarray:
     if arr.size != want:
         raise ConversionError(f"{what}: expected {want} values for shape {shape}, got {arr.size}")
     return arr.reshape(shape).copy()
+
+
+def _finite_within(x: np.ndarray, bound: float, what: str) -> None:
+    """Every value of ``x`` finite and of magnitude at most ``bound`` (else a ConversionError naming one)."""
+    ok = np.isfinite(x) & (np.abs(x) <= bound)
+    if not ok.all():
+        bad = tuple(int(i) for i in np.argwhere(~ok)[0])
+        raise ConversionError(f"{what}: value {float(x[bad])!r} at index {bad} is not finite or exceeds "
+                              f"{bound:g} in magnitude")
+
+
+def check_trace_states(states: np.ndarray, what: str = "traces") -> np.ndarray:
+    """Trace states an aligner can take: finite and at most :data:`MAX_ABS_TRACE` in magnitude."""
+    _finite_within(np.asarray(states), MAX_ABS_TRACE, what)
+    return states
+
+
+def _text(value: str, what: str) -> str:
+    if len(value) > MAX_TEXT:
+        raise ConversionError(f"{what}: {len(value)} characters, at most {MAX_TEXT}")
+    return value
+
+
+def check_batch_size(n: int, what: str = "batch") -> int:
+    """``n`` environments: 1 <= n <= MAX_BATCH."""
+    if not 1 <= n <= MAX_BATCH:
+        raise ConversionError(f"{what}: n = {n}: must be in [1, {MAX_BATCH}]")
+    return n
 
 
 def _stamp(msg, stamp) -> None:
@@ -156,11 +221,16 @@ def reset_request(initial_states, episode_id: int) -> Reset.Request:
 
 
 def request_to_states(req: Reset.Request, m: int | None = None) -> np.ndarray:
+    """The (n, m) start states of a Reset request: sizes checked, every value finite and at most
+    :data:`MAX_ABS_STATE` in magnitude."""
     if m is not None and req.m != m:
         raise ConversionError(f"Reset.m = {req.m}, expected {m} state dims")
     if req.n < 1:
         raise ConversionError(f"Reset.n = {req.n}: at least one environment is needed")
-    return from_f64(req.initial_states, (req.n, req.m), "Reset.initial_states")
+    check_batch_size(req.n, "Reset")
+    states = from_f64(req.initial_states, (req.n, req.m), "Reset.initial_states")
+    _finite_within(states, MAX_ABS_STATE, "Reset.initial_states")
+    return states
 
 
 # --------------------------------------------------------------------------- trajectories
@@ -226,16 +296,31 @@ def trajectories_to_msg(ro: Rollouts | TrajectoryData, *, domain: str = "", syst
     return msg
 
 
-def msg_to_trajectories(msg: TrajectoryBatch) -> TrajectoryData:
+def msg_to_trajectories(msg: TrajectoryBatch, *, traces: bool = False) -> TrajectoryData:
+    """The arrays of a TrajectoryBatch, every size checked against the data. ``traces``: also what
+    an alignment needs (n >= 1 and m >= 1, full-length traces, finite states within
+    :data:`MAX_ABS_TRACE`)."""
     n, h, m, k = msg.n, msg.horizon, msg.m, msg.k
+    for name, v in (("n", n), ("horizon + 1", h + 1), ("m", m), ("k", k)):
+        if v > MAX_DIM:
+            raise ConversionError(f"TrajectoryBatch.{name} = {v}: more than {MAX_DIM}")
+    if msg.iteration > MAX_ITERATION:
+        raise ConversionError(f"TrajectoryBatch.iteration = {msg.iteration}: must be <= {MAX_ITERATION} (int64)")
+    if traces and (n < 1 or m < 1):
+        raise ConversionError(f"TrajectoryBatch: empty batch (n = {n}, m = {m})")
+    for name in ("domain", "system", "role"):
+        _text(getattr(msg, name), f"TrajectoryBatch.{name}")
     if msg.state_names and len(msg.state_names) != m:
         raise ConversionError(f"TrajectoryBatch: {len(msg.state_names)} state_names for m = {m}")
     lengths = np.asarray(msg.lengths, dtype=np.int64)
     if lengths.size == 0:
         lengths = np.full(n, h, dtype=np.int64)
     if lengths.shape != (n,) or np.any(lengths > h):
-        raise ConversionError(f"TrajectoryBatch.lengths: expected {n} values <= {h}, got {lengths.tolist()}")
-    return TrajectoryData(
+        raise ConversionError(f"TrajectoryBatch.lengths: expected {n} values <= {h}, got "
+                              f"{lengths[:8].tolist()}{' ...' if lengths.size > 8 else ''} ({lengths.size} values)")
+    if traces and np.any(lengths != h):
+        raise ConversionError("padded traces (lengths < horizon) are not supported by the alignment")
+    data = TrajectoryData(
         states=from_f64(msg.states, (n, h + 1, m), "TrajectoryBatch.states"),
         actions=from_f64(msg.actions, (n, h, k), "TrajectoryBatch.actions"),
         rewards=from_f64(msg.rewards, (n, h), "TrajectoryBatch.rewards"),
@@ -246,6 +331,9 @@ def msg_to_trajectories(msg: TrajectoryBatch) -> TrajectoryData:
         iteration=int(msg.iteration),
         state_names=list(msg.state_names),
     )
+    if traces:
+        check_trace_states(data.states, "TrajectoryBatch.states")
+    return data
 
 
 # --------------------------------------------------------------------------- mapping
@@ -363,7 +451,29 @@ def progress_to_msg(*, role: str, phase: str, iteration: int, total_iterations: 
     return msg
 
 
-def progress_to_dict(msg: LearningProgress) -> dict:
+def progress_to_dict(msg: LearningProgress, expect: dict | None = None) -> dict:
+    """A LearningProgress as a dict. ``expect``: refuse (ConversionError) what the learner of that
+    role cannot have sent: ``{"role": r, "totals": {phase: total_iterations}}``; the phase must be
+    one of :data:`PROGRESS_PHASES`, its total the expected one (where ``totals`` names the phase),
+    1 <= iteration <= total and a finite wall time (returns may be NaN or inf: a diverging rollout's)."""
+    if expect is not None:
+        role, totals = expect["role"], expect.get("totals") or {}
+        if msg.role != role:
+            raise ConversionError(f"LearningProgress.role = {msg.role[:MAX_TEXT]!r}, expected {role!r}")
+        if msg.phase not in PROGRESS_PHASES:
+            raise ConversionError(f"LearningProgress.phase = {msg.phase[:MAX_TEXT]!r}: expected one of "
+                                  f"{', '.join(PROGRESS_PHASES)}")
+        if totals and msg.phase not in totals:
+            raise ConversionError(f"LearningProgress.phase = {msg.phase!r}: a {role} learner reports "
+                                  f"{', '.join(totals)}")
+        want = totals.get(msg.phase)
+        if want is not None and msg.total_iterations != want:
+            raise ConversionError(f"LearningProgress: {msg.phase} total_iterations = {msg.total_iterations}, "
+                                  f"expected {want}")
+        if not 1 <= msg.iteration <= msg.total_iterations or msg.total_iterations > MAX_DIM:
+            raise ConversionError(f"LearningProgress: iteration {msg.iteration} of {msg.total_iterations}")
+        if not (math.isfinite(msg.wall_time) and msg.wall_time >= 0):
+            raise ConversionError(f"LearningProgress.wall_time = {msg.wall_time!r}")
     return {
         "role": msg.role,
         "phase": msg.phase,
@@ -374,3 +484,40 @@ def progress_to_dict(msg: LearningProgress) -> dict:
         "eval_return": float(msg.eval_return),
         "wall_time": float(msg.wall_time),
     }
+
+
+# --------------------------------------------------------------------------- description
+
+
+def parse_description(text: str) -> dict:
+    """A simulator's ``description`` (std_msgs/String JSON) as a dict, or ConversionError: it must be
+    a JSON object naming the ``system`` (a string) with ``state_names`` a list of strings if given
+    (what :func:`maxdt_ros.ros.ros_env.compare_description` reads)."""
+    if len(text) > 1 << 20:
+        raise ConversionError(f"description: {len(text)} characters, more than a simulator writes")
+    try:
+        desc = json.loads(text)
+    except ValueError as exc:
+        raise ConversionError(f"description: not JSON ({exc})") from None
+    if not isinstance(desc, dict):
+        raise ConversionError(f"description: a JSON {type(desc).__name__}, expected an object")
+    if not isinstance(desc.get("system"), str):
+        raise ConversionError("description: no 'system' name")
+    names = desc.get("state_names", [])
+    if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+        raise ConversionError("description: 'state_names' is not a list of strings")
+    params = desc.get("parameters", {})
+    if not isinstance(params, dict) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                               for v in params.values()):
+        raise ConversionError("description: 'parameters' is not a mapping of numbers")
+    for key in ("dt", "substeps"):
+        if key in desc and (isinstance(desc[key], bool) or not isinstance(desc[key], (int, float))):
+            raise ConversionError(f"description: {key!r} is not a number")
+    if "action_limit" in desc:
+        lim = desc["action_limit"]
+        if not isinstance(lim, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                for v in lim):
+            raise ConversionError("description: 'action_limit' is not a list of numbers")
+    if "instance" in desc and not isinstance(desc["instance"], str):
+        raise ConversionError("description: 'instance' is not a string")
+    return desc

@@ -5,7 +5,8 @@ from __future__ import annotations
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
-__all__ = ["STATE", "COMMAND", "LATCHED", "TRAJECTORIES", "ROLLOUTS", "PROGRESS", "SENSOR", "FREERUN_COMMAND"]
+__all__ = ["STATE", "COMMAND", "LATCHED", "TRAJECTORIES", "ROLLOUTS", "PROGRESS", "SENSOR", "FREERUN_COMMAND",
+           "SERVICE"]
 
 
 def _reliable(depth: int, *, latched: bool = False) -> QoSProfile:
@@ -30,5 +31,9 @@ TRAJECTORIES = _reliable(100, latched=True)
 ROLLOUTS = _reliable(100, latched=True)
 #: learning progress, one message per iteration
 PROGRESS = _reliable(100, latched=True)
+#: the reset service (and a client that bursts requests): rclpy's default keeps 10 requests, so a
+#: burst of 40 from one client got 14-25 answers; this one keeps 256 (a client's own response
+#: queue must be as deep to take that many answers at once)
+SERVICE = _reliable(256)
 #: joint_states / imu for tools
 SENSOR = qos_profile_sensor_data

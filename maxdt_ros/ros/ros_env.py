@@ -29,7 +29,6 @@ and ``reset_send``/``reset_receive`` split a step and a reset in two, so that
 
 from __future__ import annotations
 
-import json
 import os
 import time
 import uuid
@@ -46,7 +45,7 @@ from maxdt_interfaces.srv import Reset
 from ..core.env import EnvUnavailable
 from ..core.systems import System
 from . import qos
-from .convert import actions_to_msg, msg_to_states, reset_request
+from .convert import ConversionError, actions_to_msg, msg_to_states, parse_description, reset_request
 from .waitset import ManualCallbackGroup, Waiter
 
 __all__ = ["RosEnv", "SimulatorTimeout", "SimulatorRestarted", "SimulatorError", "SimulatorMismatch"]
@@ -213,10 +212,8 @@ class RosEnv:
                 if self._new_description is not None:
                     self.description, self._new_description = self._new_description, None
                 else:
-                    taken = self._desc_sub.handle.take_message(String, False)
-                    if taken is not None:
-                        self.description = json.loads(taken[0].data)
-                    else:
+                    self.description = self._take_description()
+                    if self.description is None:
                         missing.append("description")
             if not missing:
                 break
@@ -295,15 +292,33 @@ class RosEnv:
 
     # ------------------------------------------------------------------ failures
 
+    def _take_description(self) -> dict | None:
+        """The next valid description on the topic, or None: a message that is not a simulator's
+        description (not a JSON object with system and instance: :func:`~maxdt_ros.ros.convert.
+        parse_description`) is dropped with a warning and counted (``foreign_descriptions``)."""
+        while True:
+            taken = self._desc_sub.handle.take_message(String, False)
+            if taken is None:
+                return None
+            try:
+                desc = parse_description(taken[0].data)
+                if not isinstance(desc.get("instance"), str):
+                    raise ConversionError("description: no 'instance'")
+                return desc
+            except ConversionError as exc:
+                self.stats["foreign_descriptions"] = self.stats.get("foreign_descriptions", 0) + 1
+                if self._node is not None:
+                    self._node.get_logger().warning(f"ignored a message on {self._desc_sub.topic_name} that is not a "
+                                                    f"simulator description: {exc}", throttle_duration_sec=5.0)
+
     def _check_restart(self) -> None:
         """Raise SimulatorRestarted if a new simulator instance published its description."""
         if not self.check_description or self.description is None:
             return
         while True:
-            taken = self._desc_sub.handle.take_message(String, False)
-            if taken is None:
+            desc = self._take_description()
+            if desc is None:
                 return
-            desc = json.loads(taken[0].data)
             if desc.get("instance") != self.description.get("instance"):
                 self._new_description = desc
                 self._ready = False

@@ -25,7 +25,14 @@ below apply as well. The traces' actions reach the aligner (``dynamics`` needs t
 latched, and neither subscribes nor aligns (a reference mapping, or one learned offline).
 
 The node keeps, per domain, the traces of the highest ``iteration`` it has seen (a batch with a
-lower iteration is ignored; identical batches are de-duplicated). When both domains hold at least
+lower iteration is ignored and counted as ``ignored_batches``; identical batches are de-duplicated),
+**at most** ``n_source`` / ``n_target`` of them: the first n in arrival order, all the alignment
+uses; once a domain holds its n, later batches of the same iteration are ignored (counted), so the
+memory held is bounded by those two parameters and an alignment runs once per iteration pair. A
+batch that is not a valid set of traces (sizes that disagree with the data, n = 0, padded, states
+not finite or beyond 1e100, iteration >= 2^63: :func:`maxdt_ros.ros.convert.msg_to_trajectories`)
+is rejected, logged and counted (``rejected_batches``); an aligner failure of any kind is logged
+(``alignment failed: ...``) and the node waits for the next batches. When both domains hold at least
 ``n_source`` / ``n_target`` traces, it runs the core's lines 1-2 of Algorithm 1
 (:func:`maxdt_ros.core.transfer.learn_mapping` on the first n of each, in arrival order) and
 publishes χ_S. **Re-triggering:** publish a new batch with a higher ``iteration`` on either topic;
@@ -49,7 +56,7 @@ from ...core.mapping import procrustes_text
 from ...core.systems import make_system, system_names
 from ...core.transfer import learn_mapping
 from .. import qos
-from ..convert import ConversionError, mapping_to_msg, msg_to_trajectories
+from ..convert import ConversionError, check_trace_states, mapping_to_msg, msg_to_trajectories
 from ..params import ParameterError, check_parameters, declare_and_read, help_text
 from . import run_node, status_publisher
 from .alignment_params import NODE_NAME, PARAMETERS, SUMMARY
@@ -64,12 +71,31 @@ def transfer_config(p: dict):
         raise ParameterError(f"parameter 'aligner' = {p['aligner']!r}: unknown; known: {', '.join(aligner_names())}")
     params = aligner_params(p["aligner_params"])
     try:
-        return TransferConfig(n_source=p["n_source"], n_target=p["n_target"], k=p["k"], mu=p["mu"],
-                              d=p["d"] or None, graph=p["graph"], top_q=p["top_q"] or None, scale=p["scale"],
-                              constraint=p["constraint"], center=p["center"], stride=p["stride"],
-                              aligner={**params, "name": p["aligner"]})
+        cfg = TransferConfig(n_source=p["n_source"], n_target=p["n_target"], k=p["k"], mu=p["mu"],
+                             d=p["d"] or None, graph=p["graph"], top_q=p["top_q"] or None, scale=p["scale"],
+                             constraint=p["constraint"], center=p["center"], stride=p["stride"],
+                             aligner={**params, "name": p["aligner"]})
     except ValueError as exc:
         raise ParameterError(f"invalid alignment parameters: {exc}") from None
+    _check_aligner_keys(cfg)
+    return cfg
+
+
+def _check_aligner_keys(cfg) -> None:
+    """An ``aligner_params`` key the aligner does not take is refused at start-up (the aligner
+    itself would refuse it only at the first alignment, and the node would never publish)."""
+    import sys
+
+    from ...core.align import ALIGNERS, with_defaults
+    from ...core.transfer import aligner_spec
+
+    name, params = aligner_spec(cfg)
+    defaults = getattr(sys.modules.get(ALIGNERS[name].__module__), "DEFAULTS", None)
+    if isinstance(defaults, dict):
+        try:
+            with_defaults(name, defaults, params)
+        except ValueError as exc:
+            raise ParameterError(f"parameter 'aligner_params': {exc}") from None
 
 
 def aligner_params(text: str) -> dict:
@@ -89,10 +115,12 @@ def aligner_params(text: str) -> dict:
 
 
 class _Domain:
-    """Traces held for one domain: those of the highest iteration seen."""
+    """Traces held for one domain: the first ``cap`` of the highest iteration seen."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, cap: int | None = None) -> None:
         self.name = name
+        self.cap = cap
+        self.ignored = 0
         self.iteration = -1
         self.states: list[np.ndarray] = []
         self.actions: list[np.ndarray] = []
@@ -107,7 +135,11 @@ class _Domain:
     def add(self, data) -> str:
         """Take a batch; return what happened (for the log)."""
         if data.iteration < self.iteration:
+            self.ignored += 1
             return f"ignored (iteration {data.iteration} < current {self.iteration})"
+        if data.iteration == self.iteration and self.cap is not None and self.count >= self.cap:
+            self.ignored += 1
+            return f"ignored (already {self.count} traces of iteration {self.iteration}, all the alignment uses)"
         digest = hashlib.sha1(data.states.tobytes()).hexdigest() + f"-{data.iteration}"
         if data.iteration > self.iteration:
             self.iteration, self.states, self.actions, self.seen = data.iteration, [], [], set()
@@ -116,8 +148,9 @@ class _Domain:
         if self.states and data.states.shape[1:] != self.states[0].shape[1:]:
             return f"ignored (shape {data.states.shape[1:]} differs from {self.states[0].shape[1:]})"
         self.seen.add(digest)
-        self.states.append(data.states)
-        self.actions.append(data.actions)
+        keep = data.n if self.cap is None else min(data.n, self.cap - self.count)
+        self.states.append(data.states[:keep])
+        self.actions.append(data.actions[:keep])
         self.system = data.system or self.system
         self.state_names = data.state_names or self.state_names
         return f"held ({self.count} traces of iteration {self.iteration})"
@@ -136,6 +169,7 @@ class _Domain:
         from ...bags import read_traces
 
         tr = read_traces(path, role or None, topic=topic or None, system=system or None, max_traces=n)
+        check_trace_states(tr.states, f"{self.name} traces")  # what a live batch must pass too (ValueError)
         self.iteration = int(tr.iterations.max())
         self.states, self.actions, self.seen = [tr.states], [tr.actions], {f"bag:{path}"}
         self.system, self.state_names = tr.system, list(tr.state_names)
@@ -155,7 +189,7 @@ class AlignmentNode(Node):
                                      f"{', '.join(system_names())}")
         self.p = p
         self.cfg = transfer_config(p)
-        self.domains = {"source": _Domain("source"), "target": _Domain("target")}
+        self.domains = {"source": _Domain("source", p["n_source"]), "target": _Domain("target", p["n_target"])}
         from ...bags import BagError
 
         self.given = None
@@ -210,17 +244,14 @@ class AlignmentNode(Node):
             "target_iteration": self.domains["target"].iteration,
             "published": self.published,
             "rejected_batches": self.rejected,
+            "ignored_batches": self.domains["source"].ignored + self.domains["target"].ignored,
             "last_error": self.last_error,
         }
         self._diag.publish(String(data=json.dumps(d)))
 
     def _on_batch(self, domain: str, msg) -> None:
         try:
-            data = msg_to_trajectories(msg)
-            if np.any(data.lengths != data.horizon):
-                raise ConversionError("padded traces (lengths < horizon) are not supported by the alignment")
-            if not np.all(np.isfinite(data.states)):
-                raise ConversionError("non-finite states")
+            data = msg_to_trajectories(msg, traces=True)  # every check of a batch: convert.py
             expected = self.p[f"{domain}_system"]
             if expected and data.system and data.system != expected:
                 raise ConversionError(f"system {data.system!r}, expected {expected!r}")
@@ -231,8 +262,11 @@ class AlignmentNode(Node):
             self._publish_diagnostics()
             return
         what = self.domains[domain].add(data)
-        self.get_logger().info(f"{domain} batch of {data.n} traces (H={data.horizon}, iteration "
-                               f"{data.iteration}, {data.system}): {what}")
+        text = f"{domain} batch of {data.n} traces (H={data.horizon}, iteration {data.iteration}, {data.system}): {what}"
+        if what.startswith("ignored"):  # (one severity per call site: rclpy's logger)
+            self.get_logger().warning(text, throttle_duration_sec=1.0)
+        else:
+            self.get_logger().info(text)
         self._publish_diagnostics()
         self._maybe_align()
 
@@ -240,7 +274,7 @@ class AlignmentNode(Node):
         src, tgt = self.domains["source"], self.domains["target"]
         if src.count < self.p["n_source"] or tgt.count < self.p["n_target"]:
             return
-        key = (src.iteration, len(src.seen), tgt.iteration, len(tgt.seen))
+        key = (src.iteration, src.count, tgt.iteration, tgt.count)  # held traces change only while filling
         if key == self.last_key:
             return
         self.last_key = key
@@ -251,8 +285,9 @@ class AlignmentNode(Node):
             mapping = learn_mapping(src.first(self.p["n_source"]), tgt.first(self.p["n_target"]), self.cfg,
                                     ssys, tsys)  # π*_S is not known here: dynamics fits its closed loop
             seconds = time.perf_counter() - t0
-        except ValueError as exc:
-            self.last_error = f"alignment failed: {exc}"
+        except Exception as exc:  # noqa: BLE001 - an aligner failing on odd (valid) traces must not stop the node
+            self.last_error = f"alignment failed: {exc}" if isinstance(exc, ValueError) else \
+                f"alignment failed: {type(exc).__name__}: {exc}"
             self.get_logger().error(self.last_error)
             self._publish_diagnostics()
             return

@@ -131,6 +131,7 @@ class RecorderNode(Node):
                                 custom_data={"recorder": "maxdt_ros recorder", "node": self.get_fully_qualified_name()})
         self._flushes = 0
         self.skipped: dict[str, int] = {}
+        self.unreadable: dict[str, int] = {}  # messages not written: the bag's reader could not read them
         self._digests: set | None = None
         if p["skip_copies"]:
             from ...bags import TRAJECTORY_TYPE, trajectory_digests
@@ -295,12 +296,34 @@ class RecorderNode(Node):
         self._digests.add(d)
         return False
 
+    def _readable(self, topic: str, data: bytes) -> bool:
+        """True if the bag's own reader reads ``data`` back: it decodes as the topic's type with the
+        definitions stored in the bag, and a TrajectoryBatch / PolicyParameters passes the checks of
+        ``read_traces`` / ``read_policy``. Anything else (a foreign publisher's corrupt bytes, a batch
+        whose sizes disagree with its data) is not written, but counted per topic (``unreadable``
+        in the summary) and logged: one such message would make the whole bag unreadable."""
+        from ...bags import check_readable
+
+        msgtype = self.wanted.get(topic)
+        try:
+            msg = self.writer.typestore.deserialize_cdr(bytes(data), msgtype)
+            check_readable(msgtype, msg, where="recorder", topic=topic)
+        except Exception as exc:  # noqa: BLE001 - rosbags raises several kinds for bad bytes
+            self.unreadable[topic] = self.unreadable.get(topic, 0) + 1
+            self.get_logger().error(f"{topic}: not recorded, a message its reader could not read back "
+                                    f"({type(exc).__name__}: {str(exc)[:200]}); {sum(self.unreadable.values())} "
+                                    f"so far", throttle_duration_sec=5.0)
+            return False
+        return True
+
     def _record(self, topic: str, data: bytes) -> None:
         self.received += 1
         if self._digests is not None and self.wanted.get(topic) == self._traj_type and self._is_copy(topic, data):
             return
         if topic not in self.writer.topics:
             self._add_to_bag(topic)
+        if not self._readable(topic, data):
+            return
         flushed_before = len(self.writer.segments)
         self.writer.write(topic, data, self.get_clock().now().nanoseconds)
         if len(self.writer.segments) != flushed_before:
@@ -369,6 +392,7 @@ class RecorderNode(Node):
         summary = self.writer.close()
         summary.update(clean_exit=self.failure is None, failure=self.failure, drained_on_stop=drained,
                        skipped_copies=dict(self.skipped),
+                       unreadable=dict(self.unreadable),
                        wall_time_s=round(time.monotonic() - self.started, 3))
         try:
             with open(self.summary_file, "w", encoding="utf-8") as fh:

@@ -226,7 +226,8 @@ class SimulatorNode(Node):
         self._diag_lock = threading.Lock()
         self._last_reject_time = -math.inf
         self._sensor_pub, self._sensor_msg = self._make_sensor_publisher()
-        self._reset_srv = self.create_service(Reset, "reset", self._on_reset, callback_group=hot)
+        self._reset_srv = self.create_service(Reset, "reset", self._on_reset, qos_profile=qos.SERVICE,
+                                              callback_group=hot)  # 256 requests kept (a burst is answered)
         if self.mode == "lockstep":
             self._cmd_sub = self.create_subscription(CommandBatch, "command", self._on_command, qos.COMMAND,
                                                      callback_group=hot)
@@ -391,12 +392,25 @@ class SimulatorNode(Node):
 
     # ----------------------------------------------------------------- reset
 
+    def _check_first_step(self, states: np.ndarray) -> None:
+        """Refuse start states from which one step (no action, full action) is not finite: the
+        batch would publish NaN from the first command on (lock-step) or stop ticking (free-run)."""
+        with np.errstate(all="ignore"):
+            for a in (np.zeros((states.shape[0], self._k)), np.broadcast_to(self.system.action_limit,
+                                                                            (states.shape[0], self._k))):
+                nxt = self.system.step_unchecked(states, a)
+                if not np.isfinite(nxt).all():
+                    env = int(np.argwhere(~np.isfinite(nxt).all(axis=1))[0][0])
+                    raise ValueError(f"initial state of env {env} ({states[env].tolist()}): one step from it is "
+                                     f"not finite")
+
     def _on_reset(self, request, response):
         with self._lock:
             self._apply_pending()
             try:
-                states = request_to_states(request, self._m)
+                states = request_to_states(request, self._m)  # sizes, finite, |x| <= MAX_ABS_STATE
                 states = self.system.check_states(states)
+                self._check_first_step(states)
             except (ConversionError, ValueError) as exc:
                 self._reject("reset", str(exc))
                 response.success = False
@@ -516,11 +530,15 @@ class SimulatorNode(Node):
             if self._last_actions.shape[0] != self._states.shape[0]:
                 self._last_actions = np.zeros((self._states.shape[0], self._k))
             try:
-                self._states = self.system.step(self._states, self._last_actions)
+                with np.errstate(all="ignore"):
+                    nxt = self.system.step(self._states, self._last_actions)
+                if not np.isfinite(nxt).all():
+                    raise ValueError("the state diverged (not finite); holding the last finite state until a reset")
+                self._states = nxt
             except ValueError as exc:
+                # keep ticking (and publishing the held state): the topic's rate never drops to 0
                 self._last_error = f"step failed: {exc}"
                 self.get_logger().error(self._last_error, throttle_duration_sec=1.0)
-                return
             if self._angles:
                 self._states[:, self._angles] = wrap_angles(self._states[:, self._angles], self._periods)
             self._step += 1

@@ -7,6 +7,10 @@ import math
 from ..params import Param, nonnegative, one_of, positive
 
 NODE_NAME = "simulator"
+
+#: the most environments one simulator batch may hold (the batch_size parameter, a reset's n):
+#: beyond it a typo (10^12) is refused by name instead of failing with MemoryError
+MAX_BATCH = 100_000
 SUMMARY = ("Simulate one of the systems (mass_spring_damper, cart_pole, three_link_cart_pole, quadrotor) for a "
            "batch of environments; lock-step (one dt per command) or free-run (timer at 1/dt).")
 
@@ -15,7 +19,7 @@ PARAMETERS = [
     Param("mode", "lockstep", "str", "lockstep: one dt per CommandBatch; freerun: a timer at 1/dt holds the "
           "last Float64MultiArray command", one_of("lockstep", "freerun")),
     Param("batch_size", 1, "int", "environments simulated before the first reset (and in free-run); a reset "
-          "sets the batch to its n", lambda v: None if v >= 1 else "must be >= 1"),
+          "sets the batch to its n", lambda v: None if 1 <= v <= MAX_BATCH else f"must be in [1, {MAX_BATCH}]"),
     Param("dt", 0.0, "float", "integration step in seconds; 0 = the system's default", nonnegative),
     Param("substeps", 0, "int", "RK4 sub-steps per control step; 0 = the system's default",
           lambda v: None if v >= 0 else "must be >= 0"),
@@ -23,7 +27,8 @@ PARAMETERS = [
           "(declared with that value, so `ros2 param dump` shows and reloads it)"),
     Param("start_spread", None, "float_list", "free-run start states are drawn from goal +- start_spread; "
           "unset = the system's default (declared with that value)"),
-    Param("seed", 0, "int", "seed of the free-run start states only (the dynamics are deterministic)"),
+    Param("seed", 0, "int", "seed of the free-run start states only (the dynamics are deterministic)",
+          lambda v: None if v >= 0 else "must be >= 0 (a numpy seed)"),
     Param("realtime_factor", 1.0, "float", "free-run: simulated seconds per wall second (timer period dt / "
           "factor)", lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
     Param("joint_states_rate", 50.0, "float", "lock-step: at most this many joint_states/imu messages per "

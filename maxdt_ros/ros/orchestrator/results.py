@@ -41,6 +41,7 @@ class RunResults:
                    "domain_id": getattr(self, "domain_id", None), "discovery": getattr(self, "discovery", None),
                    "wall_time": time.monotonic() - self.t0, "stop_time": getattr(self, "stop_time", None),
                    "summary": summary, "nodes": self._nodes_table(), "restarts": self.restarts,
+                   "rejected_progress": getattr(self, "rejected_progress", 0),
                    "recoveries": recoveries, "resumes": resumes, "graph_nodes": sorted(self.graph_nodes),
                    "bag": str(self.record_dir.relative_to(self.dir)) if self.record_dir else None,
                    "progress": self.progress, "learners": learners}

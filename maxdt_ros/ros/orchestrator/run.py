@@ -212,7 +212,7 @@ class Run(NodeProcesses, RunResults):
             if n.key in self._ROLES:
                 role = self._ROLES[n.key]
                 self._node.create_subscription(LearningProgress, f"{n.namespace}/progress",
-                                               lambda m, r=role: self._on_progress(r, progress_to_dict(m)),
+                                               lambda m, r=role: self._take_progress(r, m, progress_to_dict),
                                                qos.PROGRESS)
 
     def _close(self) -> None:
@@ -290,6 +290,38 @@ class Run(NodeProcesses, RunResults):
                 self._check_children(finished)
         except (KeyboardInterrupt, Stop):
             self.log("stopping the held graph")
+
+    def progress_totals(self, role: str) -> dict:
+        """The phases a learner of ``role`` reports, with each one's total iterations (from the
+        scenario): a progress message with another phase or total is not that learner's."""
+        cfg, sp = self.sc.transfer, self.sc.source_policy
+        if role == "source":
+            out = {"done": 1}
+            if sp.method != "lqr":
+                out["source"] = sp.pg.iterations * max(len(sp.horizons), 1)
+            return out
+        if role == "target":
+            return {"transfer_init": cfg.init.iterations * len(cfg.init_horizons or (1,)),
+                    "target": cfg.improve.iterations, "done": cfg.improve.iterations}
+        return {"baseline": cfg.improve.iterations, "done": cfg.improve.iterations}
+
+    def _take_progress(self, role: str, msg, to_dict) -> None:
+        """A progress message of the learner ``role``, checked (:func:`~maxdt_ros.ros.convert.
+        progress_to_dict` with the role and its phases' totals): anything else on the topic (another
+        role, phase or total, an iteration out of range, a 100 kB string) is dropped and counted in
+        ``rejected_progress`` (the first few are logged), so results.json and progress.jsonl hold only
+        what the learners sent, at most one entry per (phase, iteration)."""
+        from ..convert import ConversionError
+
+        try:
+            d = to_dict(msg, expect={"role": role, "totals": self.progress_totals(role)})
+        except ConversionError as exc:
+            self.rejected_progress = getattr(self, "rejected_progress", 0) + 1
+            if self.rejected_progress <= 3:
+                self.log(f"  [{role:8s}] ignored a progress message: {str(exc)[:200]}"
+                         + (" (further ones are counted, not logged)" if self.rejected_progress == 3 else ""))
+            return
+        self._on_progress(role, d)
 
     def _on_progress(self, role: str, d: dict) -> None:
         # a repeated iteration (a resumed or restarted learner) is kept once: de-duplicated on (phase, iteration)
