@@ -57,7 +57,7 @@ from ...core.policy import LinearGaussianPolicy
 from ...core.policy_file import load_policy
 from ...core.systems import make_system, system_names
 from .. import qos
-from ..params import ParameterError, declare_and_read, help_text
+from ..params import ParameterError, check_parameters, declare_and_read, help_text
 from ..waitset import ManualCallbackGroup, Waiter
 from . import BackgroundSpin, run_node
 from .controller_params import CONTROL_VALUES, EXTRA_HELP, NODE_NAME, PARAMETERS, SUMMARY
@@ -95,6 +95,7 @@ class ControllerNode(Node):
         p = declare_and_read(self, specs)
         self.p = p
         self._declare_control()
+        check_parameters(self)  # every name declared: a misspelt one is refused first (issue 19)
         self.policy, doc = self._initial_policy(p)
         self.system = self._task(p, doc)
         self.limit = self._action_limit(p, doc)
@@ -388,6 +389,9 @@ class ControllerNode(Node):
                 now = time.monotonic()
                 running = self._control_step()
                 if not running:
+                    from rclpy.duration import Duration
+
+                    self._cmd_pub.wait_for_all_acked(Duration(seconds=1.0))  # the zero command is delivered
                     self.get_logger().info("control = stop: one zero command sent, exiting")
                     return 0
                 if s is not None:

@@ -1,0 +1,147 @@
+#!/usr/bin/env python3
+"""The controller node's command latency and its watchdog, against a JointState robot at 100 Hz.
+
+This process plays the robot: it publishes a cart-pole ``sensor_msgs/JointState`` (joints ``pole``,
+``cart``; sensor-data QoS) every 1/rate seconds and takes the controller's
+``std_msgs/Float64MultiArray`` commands in a wait-set loop. The controller
+(``python -m maxdt_ros.ros.nodes.controller``, a subprocess on a domain of its own, localhost
+discovery) runs a cart-pole policy file with one command per state. Latency: from just before
+``publish`` of a state to the arrival of the command answering it (one clock, this process).
+Watchdog: ``--stalls`` times, the robot stops publishing after a run of states; the delay from
+its last state to the controller's zero command, in state periods (the goal: within 2).
+
+The last line is one JSON object: ``{"latency_p50_ms", "latency_p99_ms", "watchdog_periods_max", ...}``.
+
+    python benchmarks/bench_controller.py [--seconds 10] [--rate 100] [--stalls 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import _ros_bench_env  # noqa: E402,F401 - sets the environment before rclpy loads
+
+import numpy as np  # noqa: E402
+
+
+def _policy_file(folder: Path) -> Path:
+    from maxdt_ros.core.lqr import lqr_policy
+    from maxdt_ros.core.policy_file import save_policy
+    from maxdt_ros.core.systems import make_system
+
+    system = make_system("cart_pole")
+    return save_policy(folder / "policy.json", lqr_policy(system, 1.0), system="cart_pole",
+                       state_names=system.state_names, action_limit=system.action_limit)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="seconds of states at --rate for the latency")
+    ap.add_argument("--rate", type=float, default=100.0, help="state messages per second")
+    ap.add_argument("--stalls", type=int, default=5, help="watchdog trials")
+    args = ap.parse_args(argv)
+
+    import rclpy
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from maxdt_ros.ros import qos
+    from maxdt_ros.ros.process import NodeProcess, claim_domain, node_command, node_env
+    from maxdt_ros.ros.waitset import ManualCallbackGroup, Waiter
+
+    claim = claim_domain()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_controller_"))
+    env = node_env(claim.id, discovery_range="LOCALHOST")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=claim.id)
+    node = rclpy.create_node("bench_robot", context=ctx, start_parameter_services=False)
+    pub = node.create_publisher(JointState, "/bench/joint_states", qos_profile_sensor_data)
+    sub = node.create_subscription(Float64MultiArray, "/bench/command", lambda m: None, qos.FREERUN_COMMAND,
+                                   callback_group=ManualCallbackGroup())
+    waiter = Waiter(ctx, subscriptions=[sub])
+    cmd = node_command("controller", parameters={
+        "policy_file": str(_policy_file(tmp)), "state_topic": "/bench/joint_states", "joints": ["cart", "pole"],
+        "command_topic": "/bench/command"})
+    ctl = NodeProcess("controller", cmd, env=env, log_path=tmp / "controller.log")
+    period = 1.0 / args.rate
+    msg = JointState(name=["pole", "cart"], position=[0.01, 0.0], velocity=[0.0, 0.0], effort=[0.0, 0.0])
+
+    def take_all():
+        out = []
+        while (taken := sub.handle.take_message(Float64MultiArray, False)) is not None:
+            out.append((time.perf_counter(), list(taken[0].data)))
+        return out
+
+    def send(i: int) -> float:
+        msg.position = [0.01 * math.sin(0.05 * i), 0.001 * i % 0.2]
+        t = time.perf_counter()
+        pub.publish(msg)
+        return t
+
+    try:
+        deadline = time.monotonic() + 60.0
+        i = 0
+        while not take_all():  # until the controller answers (discovery)
+            if time.monotonic() > deadline or not ctl.alive():
+                raise SystemExit(f"the controller did not answer within 60 s:\n{ctl.log_text(2000)}")
+            send(i)
+            i += 1
+            waiter.wait(0.05)
+        lat = []
+        n = int(args.seconds * args.rate)
+        next_t = time.perf_counter()
+        for j in range(n):
+            t_pub = send(j)
+            got = []
+            while not got and time.perf_counter() - t_pub < period * 0.95:
+                waiter.wait(max(period * 0.95 - (time.perf_counter() - t_pub), 0.0))
+                got = take_all()
+            if got:
+                lat.append(got[0][0] - t_pub)
+            next_t += period
+            time.sleep(max(next_t - time.perf_counter(), 0.0))
+        stalls = []
+        for _ in range(args.stalls):
+            t_last = None
+            for j in range(50):
+                t_last = send(j)
+                next_t = t_last + period
+                waiter.wait(period * 0.5)
+                take_all()
+                time.sleep(max(next_t - time.perf_counter(), 0.0))
+            t_zero = None
+            end = t_last + 2.0
+            while t_zero is None and time.perf_counter() < end:
+                waiter.wait(0.01)
+                for t, data in take_all():
+                    if all(v == 0.0 for v in data):
+                        t_zero = t
+                        break
+            stalls.append(float("inf") if t_zero is None else (t_zero - t_last) / period)
+        lat_ms = np.asarray(lat) * 1e3
+        out = {"rate_hz": args.rate, "states": n, "answered": len(lat), "latency_p50_ms": float(np.percentile(lat_ms, 50)),
+               "latency_p99_ms": float(np.percentile(lat_ms, 99)), "latency_max_ms": float(lat_ms.max()),
+               "watchdog_periods": [round(x, 3) for x in stalls], "watchdog_periods_max": float(max(stalls)),
+               "watchdog_within_2_periods": bool(max(stalls) <= 2.0)}
+        print(f"latency state -> command at {args.rate:g} Hz: p50 {out['latency_p50_ms']:.3f} ms, p99 "
+              f"{out['latency_p99_ms']:.3f} ms ({len(lat)} of {n} answered within a period); watchdog: zero "
+              f"command {', '.join(f'{x:.2f}' for x in stalls)} state periods after the last state")
+        print(json.dumps(out))
+        return 0
+    finally:
+        ctl.stop()
+        waiter.destroy()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        claim.release()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
