@@ -5,6 +5,13 @@ are :class:`Traces` (states with the actions that produced them, when known). ``
 what some aligners may use besides the traces: the two systems (names, dt, dims) and π*_S.
 Every aligner records ``aligner`` and its parameters in the mapping's metadata, so a mapping
 received over a topic or read from a bag says how it was made.
+
+Trust: every mapping maps goal to goal (``source_offset`` / ``target_offset`` are the systems'
+``goal``: y − g_T = χ_S (x − g_S); zero without systems). Before aligning, :func:`align` checks
+that each state coordinate moves in the traces (:mod:`._checks`); each aligner checks what else it
+needs (actions, distinct points, a well-conditioned fit). What makes a mapping impossible is a
+``ValueError`` naming it; what makes it doubtful is a sentence in ``metadata["warnings"]`` (a list,
+empty when nothing was found), which the alignment node logs.
 """
 
 from __future__ import annotations
@@ -96,11 +103,21 @@ def align(name: str, source: Traces, target: Traces, params: dict | None = None,
     _load_builtin()
     if name not in ALIGNERS:
         raise ValueError(f"unknown aligner {name!r}; known: {', '.join(sorted(ALIGNERS))}")
+    from . import _checks
+
     params = dict(params or {})
-    mapping = ALIGNERS[name](source, target, params, context or AlignContext())
+    context = context or AlignContext()
+    ss, ts = context.source_system, context.target_system
+    warnings = _checks.check_states(name, source.states, ss, "source")
+    warnings += _checks.check_states(name, target.states, ts, "target")
+    mapping = ALIGNERS[name](source, target, params, context)
     meta = dict(mapping.metadata)
     meta.setdefault("aligner", name)
     meta.setdefault("aligner_params", params)
+    warnings += [w for w in meta.get("warnings", []) if w not in warnings]
+    warnings += _checks.check_goal_map(mapping, _checks.goal(ss, source.states.shape[2]),
+                                       _checks.goal(ts, target.states.shape[2]))
+    meta["warnings"] = warnings
     return InterStateMapping(mapping.chi_s, mapping.chi_s_pinv, mapping.alpha_s, mapping.alpha_t,
                              source_offset=mapping.source_offset, target_offset=mapping.target_offset,
                              metadata=meta)

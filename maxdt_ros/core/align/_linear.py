@@ -24,13 +24,19 @@ _FLOOR = 1e-9
 
 @dataclass
 class LinearModel:
-    """``ds/dt ≈ F s + G a + b``, fitted by least squares; ``rms`` is the residual's RMS per state."""
+    """``ds/dt ≈ F s + G a + b``, fitted by least squares; ``rms`` is the residual's RMS per state.
+
+    ``cond``: condition number of the column-scaled design [s, a, 1]; ``weakest``: the index of the
+    regressor (states, then actions, then the bias) that dominates its least-determined direction.
+    """
 
     F: np.ndarray
     G: np.ndarray | None
     b: np.ndarray
     rms: np.ndarray
     samples: int
+    cond: float | None = None
+    weakest: int | None = None
 
 
 def vec(X: np.ndarray) -> np.ndarray:
@@ -59,15 +65,19 @@ def fit_dynamics(traces: Traces, system=None, *, use_actions: bool = True, bias:
     in every coordinate (:func:`start_std`; at least 4 samples per regressor, the closest ones):
     random-policy traces of an unstable target leave the region where it is near-linear, and a
     global fit over a falling pole or a tumbling quadrotor is not the model at the goal.
+
+    The regression is on s − goal (better conditioned for a goal off the origin); ``b`` is returned
+    for the raw state, ``ds/dt ≈ F s + G a + b``.
     """
     s = traces.states
     n, h1, m = s.shape
     x = s[:, :-1].reshape(-1, m)
     y = (s[:, 1:] - s[:, :-1]).reshape(-1, m) / _step(system)
     sel = None
+    goal = np.asarray(getattr(system, "goal", None) if getattr(system, "goal", None) is not None else np.zeros(m),
+                      dtype=np.float64)
     if region is not None:
         half = start_std(traces, system) * np.sqrt(3.0)
-        goal = np.asarray(getattr(system, "goal", np.zeros(m)), dtype=np.float64)
         z = np.max(np.abs(x - goal) / half, axis=1)
         need = 4 * (m + (traces.actions.shape[2] if use_actions and traces.actions is not None else 0) + 1)
         sel = z <= float(region)
@@ -75,7 +85,7 @@ def fit_dynamics(traces: Traces, system=None, *, use_actions: bool = True, bias:
             sel = np.zeros(z.size, dtype=bool)
             sel[np.argsort(z, kind="stable")[:min(need, z.size)]] = True
         x, y = x[sel], y[sel]
-    cols = [x]
+    cols = [x - goal]
     k = 0
     if use_actions:
         if traces.actions is None:
@@ -97,9 +107,15 @@ def fit_dynamics(traces: Traces, system=None, *, use_actions: bool = True, bias:
     W = np.linalg.solve(A, Xs.T @ y) / scale[:, None]
     F = W[:m].T
     G = W[m:m + k].T if use_actions else None
-    b = W[m + k].copy() if bias else np.zeros(m)
+    if bias:
+        b = W[m + k] - F @ goal
+    else:  # the model through the goal: ds/dt = F (s − g) + G a
+        b = -(F @ goal) if np.any(goal) else np.zeros(m)
     rms = np.sqrt(((y - X @ W) ** 2).mean(axis=0))
-    return LinearModel(F=F, G=G, b=b, rms=rms, samples=int(x.shape[0]))
+    _, sv, Vt = np.linalg.svd(Xs / np.sqrt(Xs.shape[0]), full_matrices=False)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+    return LinearModel(F=F, G=G, b=b, rms=rms, samples=int(x.shape[0]), cond=cond,
+                       weakest=int(np.argmax(np.abs(Vt[-1]))))
 
 
 def state_std(traces: Traces) -> np.ndarray:
@@ -147,8 +163,10 @@ def fix_scale(chi: np.ndarray, source_spread: np.ndarray, target_spread: np.ndar
     return chi * r, r  # χ⁺ scales by 1/r
 
 
-def mapping_from_chi(chi: np.ndarray, metadata: dict) -> InterStateMapping:
+def mapping_from_chi(chi: np.ndarray, metadata: dict, source_offset=None, target_offset=None) -> InterStateMapping:
     """An InterStateMapping with χ_S = ``chi``, χ_S⁺ = pinv χ_S, and a latent factorisation.
+
+    ``source_offset`` / ``target_offset`` (the goals): y − g_T = χ (x − g_S), so goal maps to goal.
 
     χ_S⁺ is the pseudo-inverse cut at :data:`PINV_RCOND`: a direction χ_S maps with under 1 % of
     its largest gain is no correspondence, and inverting it would send target start states
@@ -168,7 +186,8 @@ def mapping_from_chi(chi: np.ndarray, metadata: dict) -> InterStateMapping:
     alpha_s = Vt.T  # (m_S, d)
     alpha_t = U / s  # (m_T, d): pinv(alpha_tᵀ) = U diag(s), so pinv(alpha_tᵀ) alpha_sᵀ = χ
     meta = {"source_dim": m_s, "target_dim": m_t, "d": d, **metadata}
-    return InterStateMapping(chi, np.linalg.pinv(chi, rcond=PINV_RCOND), alpha_s, alpha_t, metadata=meta)
+    return InterStateMapping(chi, np.linalg.pinv(chi, rcond=PINV_RCOND), alpha_s, alpha_t, metadata=meta,
+                             source_offset=source_offset, target_offset=target_offset)
 
 
 def frob_distance(chi: np.ndarray, reference: np.ndarray) -> float:

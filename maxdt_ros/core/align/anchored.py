@@ -8,7 +8,8 @@
   ``"spread"`` (the ratio of the two coordinates' start spreads), as in the scenarios' ``oracle:``.
   It fixes the whole row of χ for that target coordinate; several entries naming one target
   coordinate add up.
-- ``[[source_state...], [target_state...]]``: two corresponding states, χ x = y.
+- ``[[source_state...], [target_state...]]``: two corresponding states, χ (x − g_S) = y − g_T
+  (g: the systems' goals; the mapping's offsets are the goals, so goal maps to goal).
 
 In a YAML scenario::
 
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import AlignContext, Traces, register, with_defaults
+from . import AlignContext, Traces, _checks, register, with_defaults
 from ._linear import mapping_from_chi
 
 DEFAULTS = {"pairs": None, "prior": "dynamics", "dynamics": None, "weight": 1e6}
@@ -47,7 +48,11 @@ def _coordinate(c, system, dim: int, side: str) -> int:
 
 
 def anchor_equations(pairs, m_s: int, m_t: int, source_system=None, target_system=None):
-    """(A, b, normalised pairs): the anchors as linear equations A vec χ = b (vec column-major)."""
+    """(A, b, normalised pairs): the anchors as linear equations A vec χ = b (vec column-major).
+
+    A state pair (x, y) is taken relative to the systems' goals: χ (x − g_S) = y − g_T.
+    """
+    g_s, g_t = _checks.goal(source_system, m_s), _checks.goal(target_system, m_t)
     if not isinstance(pairs, (list, tuple)) or not pairs:
         raise ValueError("aligner anchored: 'pairs' must be a non-empty list of correspondences")
     rows: dict[int, np.ndarray] = {}
@@ -88,9 +93,9 @@ def anchor_equations(pairs, m_s: int, m_t: int, source_system=None, target_syste
             e[j + col * m_t] = 1.0
             A.append(e)
             b.append(row[col])
-    for x, y in states:  # χ x = y, i.e. (xᵀ ⊗ I) vec χ = y
-        A.extend(np.kron(x[None, :], np.eye(m_t)))
-        b.extend(y)
+    for x, y in states:  # χ (x − g_S) = y − g_T, i.e. ((x − g_S)ᵀ ⊗ I) vec χ = y − g_T
+        A.extend(np.kron((x - g_s)[None, :], np.eye(m_t)))
+        b.extend(y - g_t)
     return np.asarray(A), np.asarray(b), out
 
 
@@ -108,7 +113,7 @@ def align_anchored(source: Traces, target: Traces, params: dict, context: AlignC
         obj = dynamics_objective(source, target, dict(p["dynamics"] or {}), context)
         T = np.kron(np.diag(obj["ds"]), np.diag(1.0 / obj["dt"]))  # vec χ̃ = T vec χ
         H = T.T @ obj["H"] @ T
-        meta.update({"mode": obj["mode"], "select": obj["select"]})
+        meta.update({"mode": obj["mode"], "select": obj["select"], "warnings": list(obj["warnings"])})
     elif p["prior"] == "none":
         H = np.eye(n)
     else:
@@ -129,4 +134,4 @@ def align_anchored(source: Traces, target: Traces, params: dict, context: AlignC
                  "n_source": int(source.states.shape[0] * source.states.shape[1]),
                  "n_target": int(target.states.shape[0] * target.states.shape[1]),
                  "feature_map": "state", "procrustes": float("nan")})
-    return mapping_from_chi(chi, meta)
+    return mapping_from_chi(chi, meta, source_offset=_checks.goal(ss, m_s), target_offset=_checks.goal(ts, m_t))

@@ -56,7 +56,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from . import AlignContext, Traces, register, with_defaults
+from . import AlignContext, Traces, _checks, register, with_defaults
 from ._linear import (PINV_RCOND, LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std,
                       state_std, unvec, vec)
 
@@ -204,8 +204,16 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
         select = "isometry" if mode == "intertwine" else "lqr_ratio"
     bias, ridge = bool(p["bias"]), float(p["ridge"])
     region = None if p["region"] is None else float(p["region"])
+    warnings = _check_inputs(source, target, ss, ts)
     ms = fit_dynamics(source, ss, bias=bias, ridge=ridge, region=region)
     mt = fit_dynamics(target, ts, bias=bias, ridge=ridge, region=region)
+    for model, sys_, side, m_, k_ in ((ms, ss, "source", m_s, k_s), (mt, ts, "target", m_t, k_t)):
+        if any(w.startswith(f"{side} action") and "never excited" in w for w in warnings):
+            continue  # the fit is ill-conditioned for that reason, already said
+        labels = ([_checks.state_label(sys_, i, side) for i in range(m_)]
+                  + [_checks.action_label(sys_, i, side) for i in range(k_)] + ["the bias (a constant input)"])
+        warnings += _checks.check_fit("dynamics", model, labels, side)
+    g_s, g_t = _checks.goal(ss, m_s), _checks.goal(ts, m_t)
 
     # whitened coordinates: x̃ = x / σ_S, ỹ = y / σ_T, actions by their standard deviations
     ds, dt_ = state_std(source), state_std(target)
@@ -231,7 +239,7 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
         action_pieces = (np.linalg.pinv(Gt, rcond=G_RCOND), Gs, da_s, da_t)
     else:
         action_pieces = None
-    xs = source.states / ds
+    xs = (source.states - g_s) / ds  # about the goal: the reflection's motion relative to where it ends
     step = float(getattr(ss, "dt", 1.0) or 1.0)
     L = _sqrt_psd(step * np.einsum("nti,ntj->ij", xs[:, :-1], xs[:, :-1]) / xs.shape[0])  # ∫ x xᵀ dt
     L0 = _sqrt_psd(np.einsum("ni,nj->ij", xs[:, 0], xs[:, 0]) / xs.shape[0])  # E x₀ x₀ᵀ
@@ -260,7 +268,27 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
             H = cost + rho * H
     meta["select"] = select
     return {"H": H, "B": B, "ds": ds, "dt": dt_, "mode": mode, "select": select, "meta": meta, "params": p,
-            "source_model": ms, "target_model": mt, "closed_loop": Fcl_raw, "action_pieces": action_pieces}
+            "source_model": ms, "target_model": mt, "closed_loop": Fcl_raw, "action_pieces": action_pieces,
+            "warnings": warnings, "goals": (g_s, g_t)}
+
+
+def _check_inputs(source: Traces, target: Traces, ss, ts) -> list[str]:
+    """Both domains' actions excited (an error naming the one that is not) and enough distinct (s, a) samples."""
+    out: list[str] = []
+    for tr, sys_, side in ((source, ss, "source"), (target, ts, "target")):
+        key = "G_S" if side == "source" else "G_T"
+        out += _checks.check_actions(
+            "dynamics", tr.actions, sys_, side,
+            f"the fitted input matrix {key} would be 0, and the criterion (χ G_S = G_T C) push χ away from the "
+            f"correspondence with an action map of 0",
+            f"its column of {key} is not identified (confounded with the fit's bias); the action map's "
+            f"{'column' if side == 'source' else 'row'} for it is a guess")
+        m, k = tr.states.shape[2], tr.actions.shape[2]
+        sa = np.concatenate([tr.states[:, :-1].reshape(-1, m), tr.actions.reshape(-1, k)], axis=1)
+        need = m + k + 1
+        out += _checks.check_distinct("dynamics", sa, side, need, f"(s, a) samples (for {need} coefficients per state)",
+                                      want=4 * need)
+    return out
 
 
 def _isometry_maps(source: Traces, target: Traces, ctx: AlignContext, obj: dict) -> list:
@@ -348,8 +376,17 @@ def align_dynamics(source: Traces, target: Traces, params: dict, context: AlignC
         chi, factor = fix_scale(chi, start_std(source, ss), start_std(target, ts))
     meta["scale_factor"] = float(factor)
     meta.update(_maps_of(chi, obj))
+    warnings = list(obj["warnings"])
+    if meta.get("action_map_residual", 0.0) > 0.05:
+        warnings.append(f"the target's inputs do not reproduce the source's through χ_S: ‖χ G_S − G_T C‖/‖χ G_S‖ = "
+                        f"{meta['action_map_residual']:.3g} (action_map is a least-squares guess)")
+    if meta.get("reflection_residual", 0.0) > 0.1:
+        warnings.append(f"the fitted target model cannot follow the reflection: {meta['reflection_residual']:.3g} "
+                        f"of χ F_S^cl − F_T χ is outside the range of G_T (reflection_gain is a least-squares guess)")
+    meta["warnings"] = warnings
     meta.update({"source_domain": getattr(ss, "name", "source"), "target_domain": getattr(ts, "name", "target"),
                  "n_source": int(source.states.shape[0] * source.states.shape[1]),
                  "n_target": int(target.states.shape[0] * target.states.shape[1]),
                  "feature_map": "state", "procrustes": float("nan")})
-    return mapping_from_chi(chi, meta)
+    g_s, g_t = obj["goals"]
+    return mapping_from_chi(chi, meta, source_offset=g_s, target_offset=g_t)

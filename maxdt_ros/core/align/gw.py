@@ -6,13 +6,16 @@ agree. A coupling T (n_S × n_T) gives the weighted least-squares map
 ``χ = argmin Σ_ij T_ij ‖y_j − χ x_i‖² = (Σ_ij T_ij y_j x_iᵀ)(Σ_i p_i x_i x_iᵀ)⁻¹``.
 Known limit (measured, see the issue): GW is ambiguous up to isometries of the point clouds, and
 densely sampled near-1-D trajectories have the same local geometry everywhere.
+
+The least-squares map is fitted to the points relative to each system's goal, and the mapping's
+offsets are the goals: goal maps to goal (the distances, and so the coupling, do not depend on it).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from . import AlignContext, Traces, register, with_defaults
+from . import AlignContext, Traces, _checks, register, with_defaults
 from ._linear import mapping_from_chi
 
 DEFAULTS = {"n_points": 200, "features": "state", "standardize": True, "loss": "square_loss",
@@ -56,6 +59,10 @@ def align_gw(source: Traces, target: Traces, params: dict, context: AlignContext
     ss, ts = context.source_system, context.target_system
     xs, fs = _points(source, p["features"], float(getattr(ss, "dt", 1.0) or 1.0), int(p["n_points"]), rng)
     xt, ft = _points(target, p["features"], float(getattr(ts, "dt", 1.0) or 1.0), int(p["n_points"]), rng)
+    warnings = []
+    for x, side in ((xs, "source"), (xt, "target")):
+        warnings += _checks.check_distinct("gw", x, side, 2, "points", want=2 * (x.shape[1] + 1))
+    g_s, g_t = _checks.goal(ss, xs.shape[1]), _checks.goal(ts, xt.shape[1])
     C1, C2 = _distances(fs, p["standardize"]), _distances(ft, p["standardize"])
     a = np.full(xs.shape[0], 1.0 / xs.shape[0])
     b = np.full(xt.shape[0], 1.0 / xt.shape[0])
@@ -67,6 +74,7 @@ def align_gw(source: Traces, target: Traces, params: dict, context: AlignContext
         T = ot.gromov.gromov_wasserstein(C1, C2, a, b, loss_fun=p["loss"], G0=np.outer(a, b),
                                          max_iter=int(p["max_iter"]))
     T = np.asarray(T, dtype=np.float64)
+    xs, xt = xs - g_s, xt - g_t  # χ (x − g_S) ≈ y − g_T
     Sxx = (xs * T.sum(axis=1)[:, None]).T @ xs
     Syx = xt.T @ T.T @ xs
     scale = max(float(np.trace(Sxx)) / xs.shape[1], 1e-300)
@@ -74,7 +82,7 @@ def align_gw(source: Traces, target: Traces, params: dict, context: AlignContext
     gw_cost = float(np.sum(ot.gromov.gwloss(*ot.gromov.init_matrix(C1, C2, a, b, p["loss"])[:3], T)))
     meta = {"source_domain": getattr(ss, "name", "source"), "target_domain": getattr(ts, "name", "target"),
             "n_source": int(xs.shape[0]), "n_target": int(xt.shape[0]), "feature_map": p["features"],
-            "gw_cost": gw_cost, "procrustes": float("nan")}
+            "gw_cost": gw_cost, "procrustes": float("nan"), "warnings": warnings}
     if not np.all(np.isfinite(chi)) or not np.any(chi):
         raise ValueError("aligner gw: the coupling gave no usable least-squares map")
-    return mapping_from_chi(chi, meta)
+    return mapping_from_chi(chi, meta, source_offset=g_s, target_offset=g_t)
