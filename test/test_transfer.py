@@ -165,16 +165,25 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
             assert (out / f).stat().st_size > 0, f
     r0, r1 = (json.loads((o / "results.json").read_text()) for o in outs)
     assert set(r0["scenarios"]) == {"sm_to_sm", "sm_to_cp"}
-    rows = ("random", "zero", "budget_matched", "control", "dynamics", "uma", "gw", "anchored", "oracle", "ideal")
+    mapping_rows = ("transfer", "mapped_dynamics", "mapped_oracle", "dynamics", "paper", "gw", "anchored", "oracle",
+                    "ideal")
     for name, s in r0["scenarios"].items():
-        assert tuple(s["rows"]) == rows and s["default_aligner"] == "dynamics"
+        rows = ("random", "zero", "budget_matched", "control") + (("source_as_is",) if name == "sm_to_sm" else ()) \
+            + mapping_rows
+        assert tuple(s["rows"]) == rows and s["default_aligner"] == "dynamics" and s["default_row"] == "transfer"
         for row in rows:
             r = s["rows"][row]
             for key in ("start", "final", "success_rate", "log_cost_ratio", "episodes_to_2x"):
                 assert key in r, (row, key)
             assert {"mean", "ci95", "median", "n"} <= set(r["episodes_to_2x"])
-        assert set(s["comparisons"]) == {"dynamics", "uma", "gw", "anchored", "oracle", "ideal"}
-        assert {"vs_control", "realised_fraction"} <= set(s["comparisons"]["oracle"])
+        assert set(s["comparisons"]) == set(mapping_rows)
+        assert {"vs_control", "realised_fraction", "vs_best_baseline"} <= set(s["comparisons"]["oracle"])
+        # episodes: the zero-shot rows spend the alignment traces only, source_as_is none
+        n_t = 4  # the quick n_T
+        assert s["rows"]["mapped_dynamics"]["start_episodes"] == n_t and s["rows"]["mapped_oracle"]["start_episodes"] == 0
+        if "source_as_is" in s["rows"]:
+            assert s["rows"]["source_as_is"]["start_episodes"] == 0
+            assert "vs_source_as_is" in s["comparisons"]["transfer"]
         assert s["rows"] == r1["scenarios"][name]["rows"] or _same_but_time(s["rows"], r1["scenarios"][name]["rows"])
     assert "/" not in r0["command"].split()[0] and str(tmp_path) not in r0["command"]
     assert (outs[0] / "curves.csv").read_text() == (outs[1] / "curves.csv").read_text()
@@ -211,7 +220,7 @@ def test_scenario_with_a_source_bag_equals_the_live_run(tmp_path, monkeypatch):
                                  domain="source", role="source_optimal", state_names=ssys.state_names)])
     live = run_seed(sc, seed, pi_s)
     offline = run_seed(load_scenario("sm_to_sm", quick=True, overrides={"source_bag": str(bag)}), seed, pi_s)
-    for row in ("dynamics", "uma"):
+    for row in ("dynamics", "paper", "transfer"):
         assert offline["rows"][row]["curve"] == live["rows"][row]["curve"]
         assert json.dumps(offline["rows"][row]["mapping"]) == json.dumps(live["rows"][row]["mapping"])  # NaN-safe
     with pytest.raises(ValueError, match="no_such_bag"):

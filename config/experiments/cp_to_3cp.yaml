@@ -56,6 +56,10 @@ aligners:
   uma: {}
   gw: {}
   anchored: {pairs: [[x, x, 0.25], [theta, theta1, 0.2]]}
+# The rows: the three-link chain is most of the suite's stepping (a row costs about the same as
+# any other), so the Algorithm 1 rows of the aligners beside the paper's (dynamics, gw, anchored
+# with tracking) are left out here; every other scenario runs them.
+rows: [random, zero, budget_matched, control, transfer, mapped_dynamics, mapped_oracle, paper, oracle, ideal]
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 10
 quick:

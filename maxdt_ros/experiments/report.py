@@ -22,8 +22,9 @@ def _scenario_table(name: str, s: dict) -> list[str]:
             f"{s['line8_curriculum'] or 'none'})\n")
     lines = [head,
              "| row | episodes at θ0 | J(θ0) | log₁₀ J/J* at θ0 | success at θ0 | final log₁₀ J/J* | final success "
-             "| episodes to 2·J* (reached) | vs control at θ0 | realised fraction (median) | χ distance to oracle |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| episodes to 2·J* (reached) | episodes saved vs best no-source | vs control at θ0 "
+             "| realised fraction (median) | χ distance to oracle |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for row, r in s["rows"].items():
         c = s["comparisons"].get(row, {})
         rf = c.get("realised_fraction")
@@ -33,8 +34,38 @@ def _scenario_table(name: str, s: dict) -> list[str]:
             f"| {row} | {r['start_episodes']} | {_pm(r['start'])} | {_pm(r['log_cost_ratio']['start'], '{:.2f}')} | "
             f"{_pm(r['success_rate']['start'], '{:.2f}')} | {_pm(r['log_cost_ratio']['end'], '{:.2f}')} | "
             f"{_pm(r['success_rate']['end'], '{:.2f}')} | {e2['median']:.0f} ({e2['reached']}/{e2['n']}) | "
-            f"{_pm(c.get('vs_control'), '{:.2f}')} | "
+            f"{_pm(c.get('vs_best_baseline'), '{:.0f}')} | {_pm(c.get('vs_control'), '{:.2f}')} | "
             f"{rf_text} | {_pm(r.get('distance_to_oracle'), '{:.2f}')} |")
+    return lines
+
+
+NO_SOURCE = ("random", "zero", "budget_matched")
+
+
+def headline_table(res: dict) -> list[str]:
+    """One line per scenario: the default row against π*_S as it is and the best no-source row."""
+    lines = ["| scenario | default row: episodes to 2·J* (reached) | its first policy: log₁₀ J/J*, success "
+             "| source_as_is: log₁₀ J/J*, success | best no-source row: episodes to 2·J* (reached) "
+             "| episodes saved (paired, mean ± 95 %; median) |", "|---|---|---|---|---|---|"]
+    for name, s in res["scenarios"].items():
+        d = s.get("default_row", "transfer")
+        if d not in s["rows"]:
+            continue
+        r = s["rows"][d]
+        e2 = r["episodes_to_2x"]
+        base = [b for b in NO_SOURCE if b in s["rows"]]
+        best = min(base, key=lambda b: (s["rows"][b]["episodes_to_2x"]["median"],
+                                        -s["rows"][b]["episodes_to_2x"]["reached"])) if base else None
+        sa = s["rows"].get("source_as_is")
+        sa_text = (f"{sa['log_cost_ratio']['start']['mean']:.2f}, {sa['success_rate']['start']['mean']:.2f}"
+                   if sa else "– (other dims)")
+        be = s["rows"][best]["episodes_to_2x"] if best else None
+        vb = s["comparisons"].get(d, {}).get("vs_best_baseline")
+        lines.append(
+            f"| {name} | {e2['median']:.0f} ({e2['reached']}/{e2['n']}) | "
+            f"{r['log_cost_ratio']['start']['mean']:.2f}, {r['success_rate']['start']['mean']:.2f} | {sa_text} | "
+            + (f"`{best}` {be['median']:.0f} ({be['reached']}/{be['n']})" if best else "–") + " | "
+            + (f"{_pm(vb, '{:.0f}')}; {vb['median']:.0f}" if vb and vb.get("n") else "–") + " |")
     return lines
 
 
@@ -42,7 +73,7 @@ def results_table(path) -> str:
     """One table per scenario, every row: start and final cost ratios, success, episodes to 2·J*,
     the paired comparison with the control and the realised fraction of the oracle's advantage."""
     res = json.loads(Path(path).read_text())
-    out: list[str] = []
+    out: list[str] = headline_table(res)
     for kind in ("same_domain", "cross_domain"):
         for name, s in res["scenarios"].items():
             if s["kind"] == kind:
