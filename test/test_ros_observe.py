@@ -128,3 +128,23 @@ def test_graph_run_of_a_remapped_scenario_equals_the_in_process_run(graph, tmp_p
     assert _close(L["target"]["init"]["thetas"], tr.init.thetas) <= TOL
     assert _close(L["target"]["theta0"], tr.initial_policy.theta) <= TOL
     assert _close(L["target"]["improve"]["eval_returns"], tr.improve.eval_returns) <= TOL
+
+
+def test_free_run_publishes_observed_states_and_model_joint_states(graph):
+    """Free-run: StateBatch in the observed convention, JointState in the model's names and SI units."""
+    from maxdt_interfaces.msg import StateBatch
+    from sensor_msgs.msg import JointState
+
+    from maxdt_ros.ros import qos
+    from maxdt_ros.ros.convert import msg_to_states
+
+    g = graph
+    states = g.subscribe(StateBatch, "/fro/state", qos.STATE)
+    joints = g.subscribe(JointState, "/fro/joint_states", qos.SENSOR)
+    g.start("simulator", namespace="/fro", parameters={"system": "cart_pole", "mode": "freerun",
+                                                      "observe": json.dumps(CP_OBSERVE)})
+    g.wait_until(lambda: states and joints, 30, "a StateBatch and a JointState from the free-run simulator")
+    assert list(states[-1].state_names) == ["theta", "x", "theta_dot", "x_dot"]
+    assert list(joints[-1].name) == ["x", "theta"]
+    y = msg_to_states(states[-1], 4, ["theta", "x", "theta_dot", "x_dot"])[0]
+    assert abs(y[0]) <= 180.0  # degrees, wrapped to [-180, 180)
