@@ -144,3 +144,28 @@ def test_uma_centred_says_it_maps_mean_to_mean():
     m = align("uma", src, tgt, {"center": True}, AlignContext(s_sys, t_sys, pi))
     assert any("center=True" in w for w in m.metadata["warnings"])
     assert any("takes the source goal to" in w for w in m.metadata["warnings"])
+
+
+# ----------------------------------------------------------------------------- the node
+
+
+def test_alignment_node_logs_the_mappings_warnings(tmp_path):
+    """The alignment node publishes a mapping and logs each of its warnings as a WARN line."""
+    pytest.importorskip("rclpy")
+    from ros_util import Graph, wait_for_log
+
+    from maxdt_ros.core.align._linear import mapping_from_chi
+
+    m = mapping_from_chi(np.array([[1.0, 0.0], [0.0, 1.0]]),
+                         {"aligner": "dynamics", "warnings": ["target state 'x_dot' never excited (std 0 over 250 "
+                                                              "states): the mapping cannot place it"]})
+    m.save(tmp_path / "chi.npz")
+    g = Graph(tmp_path / "logs")
+    try:
+        proc = g.start("alignment", namespace="/alw", parameters={
+            "output_topic": "/alw/chi_s", "mapping_file": str(tmp_path / "chi.npz"), "exit_after": 0})
+        text = wait_for_log(proc, "never excited", 60)
+    finally:
+        g.close()
+    line = next(x for x in text.splitlines() if "never excited" in x)
+    assert "WARN" in line and "target state 'x_dot'" in line and "chi_S #1 (dynamics)" in line

@@ -224,6 +224,7 @@ class AlignmentNode(Node):
             self._publish_diagnostics()
             self.get_logger().info(f"published chi_S from {p['mapping_file']} ({self.given!r}, aligner "
                                    f"{self.given.metadata.get('aligner', '?')}) on {p['output_topic']}")
+            self._log_mapping_warnings(self.given)
             return
         for key in ("source", "target"):
             if not p[f"{key}_bag"]:
@@ -300,7 +301,13 @@ class AlignmentNode(Node):
             f"{procrustes_text(mapping.metadata)}) from "
             f"{mapping.metadata.get('n_source')} source and {mapping.metadata.get('n_target')} target points "
             f"in {seconds:.2f} s")
+        self._log_mapping_warnings(mapping)
         self._publish_diagnostics()
+
+    def _log_mapping_warnings(self, mapping) -> None:
+        """What the aligner found doubtful about the published mapping (metadata["warnings"]), one WARN line each."""
+        for text in mapping.metadata.get("warnings", None) or []:
+            self.get_logger().warning(f"chi_S #{self.published} ({mapping.metadata.get('aligner', '?')}): {text}")
 
     def _warn_waiting(self) -> None:
         """A waiting node says what it waits for and what it has (WARN, at most every 10 s)."""
