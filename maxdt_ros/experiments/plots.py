@@ -39,8 +39,12 @@ def save_figure(fig, path, **tight) -> Path:
 
 
 def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, float] | None = None,
-                xlabel: str = "iteration", ylabel: str = "average reward", symlog: bool = False, ax=None) -> Path:
-    """Plot each ``label -> (seeds, iterations)`` array as its mean with a 95% CI band."""
+                xlabel: str = "iteration", ylabel: str = "average reward", symlog: bool = False, ax=None,
+                x: dict | None = None, threshold: tuple[str, float] | None = None,
+                mark_start: bool = False) -> Path:
+    """Plot each ``label -> (seeds, iterations)`` array as its mean with a 95% CI band, against
+    ``x[label]`` (e.g. target episodes) where given, else the iteration; ``threshold`` draws a
+    dotted level (e.g. 2·J*), ``mark_start`` a marker at each curve's first point."""
     plt = _pyplot()
     own = ax is None
     if own:
@@ -48,10 +52,14 @@ def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, fl
     for label, arr in curves.items():
         arr = np.atleast_2d(np.asarray(arr, dtype=np.float64))
         mean, ci = t_interval(arr)
-        x = np.arange(mean.size)
-        (line,) = ax.plot(x, mean, label=f"{label} (n={arr.shape[0]})" if arr.shape[0] > 1 else label)
+        xs = np.asarray(x[label], dtype=np.float64) if x and label in x else np.arange(mean.size)
+        (line,) = ax.plot(xs, mean, label=f"{label} (n={arr.shape[0]})" if arr.shape[0] > 1 else label)
+        if mark_start and mean.size:
+            ax.plot(xs[:1], mean[:1], "o", color=line.get_color(), markersize=5)
         if arr.shape[0] > 1:
-            ax.fill_between(x, mean - ci, mean + ci, color=line.get_color(), alpha=0.2, linewidth=0)
+            ax.fill_between(xs, mean - ci, mean + ci, color=line.get_color(), alpha=0.2, linewidth=0)
+    if threshold is not None:
+        ax.axhline(threshold[1], color="0.4", linestyle=":", linewidth=1, label=threshold[0])
     if reference is not None:
         ax.axhline(reference[1], color="k", linestyle="--", linewidth=1, label=reference[0])
     if symlog:
@@ -66,8 +74,13 @@ def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, fl
 
 
 LABELS = {"random": "PG from random θ", "zero": "PG from θ = 0", "budget_matched": "PG, budget-matched",
-          "control": "control: Alg. 1 with χ_S = 0", "oracle": "oracle mapping", "ideal": "ideal (target's own optimum)"}
-STYLES = {"random": ":", "zero": ":", "budget_matched": "-.", "control": "--", "oracle": "-", "ideal": "-"}
+          "control": "control: Alg. 1 with χ_S = 0", "oracle": "Alg. 1, oracle mapping",
+          "ideal": "ideal (target's own optimum)", "source_as_is": "π*_S as it is",
+          "transfer": "transfer (default row)", "paper": "paper: UMA + line 8", "mapped_oracle": "oracle, mapped π*_S"}
+STYLES = {"random": ":", "zero": ":", "budget_matched": "-.", "control": "--", "oracle": "-", "ideal": "-",
+          "source_as_is": "--", "transfer": "-", "paper": "-", "mapped_oracle": ":"}
+#: the rows the figures draw (the tables have every row): the default, what needs no mapping, the paper, references
+PLOT_ROWS = ("zero", "budget_matched", "control", "source_as_is", "paper", "mapped_oracle", "ideal", "transfer")
 
 
 def _label(row: str, default_aligner: str | None) -> str:
@@ -79,8 +92,9 @@ def _label(row: str, default_aligner: str | None) -> str:
 def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) -> list[Path]:
     """``same_domain.png`` (paper Fig. 3) and ``cross_domain.png`` (Fig. 4a-c): one panel per scenario.
 
-    Each row's curve is log₁₀(J / J*) (0 = optimal) against the target episodes it has spent
-    (alignment traces and line 8 included), mean over seeds with a 95 % band. ``runs[name]``:
+    Each row's curve (of :data:`PLOT_ROWS`) is log₁₀(J / J*) (0 = optimal) against the target
+    episodes it has spent (alignment traces, line 8 and the selection included), mean over seeds
+    with a 95 % band. ``runs[name]``:
     per-seed dicts with ``rows`` (``episodes``, ``curve``) and ``j_star``.
     """
     from ..core.metrics import log_cost_ratio
@@ -95,7 +109,7 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
         handles = {}
         for ax, sc in zip(axes[0], group):
             rs = runs[sc.name]
-            for row in rs[0]["rows"]:
+            for row in [r for r in PLOT_ROWS if r in rs[0]["rows"]]:
                 # a row's curve starts where its own policy is first evaluated (θ0, after the
                 # episodes line 8 and the alignment spent): no line is drawn across that budget
                 rec0 = rs[0]["rows"][row]
@@ -103,13 +117,15 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
                 x = np.asarray(rec0["episodes"][i0:], dtype=float)
                 y = np.array([log_cost_ratio(r["rows"][row]["curve"][i0:], r["j_star"]) for r in rs])
                 mean, ci = t_interval(y)
-                (line,) = ax.plot(x, mean, STYLES.get(row, "-"), marker="o" if i0 else None, markevery=[0],
-                                  markersize=3, label=_label(row, (default_aligner or {}).get(sc.name)))
+                (line,) = ax.plot(x, mean, STYLES.get(row, "-"), marker="o", markevery=[0], markersize=3,
+                                  linewidth=2.2 if row == "transfer" else 1.2, color="k" if row == "transfer" else None,
+                                  label=_label(row, (default_aligner or {}).get(sc.name)))
                 if y.shape[0] > 1:
                     ax.fill_between(x, mean - ci, mean + ci, color=line.get_color(), alpha=0.15, linewidth=0)
                 handles.setdefault(line.get_label(), line)
             ax.axhline(np.log10(2.0), color="k", linewidth=0.8, linestyle=(0, (1, 3)), label="2 × optimal cost")
-            label_axes(ax, "target episodes", "log₁₀(J / J*)", f"{sc.name} ({len(rs)} seeds)")
+            ax.set_xscale("symlog", linthresh=10)  # the zero-shot rows start at 0-50 episodes, budgets run to 5,000
+            label_axes(ax, "target episodes (symlog)", "log₁₀(J / J*)", f"{sc.name} ({len(rs)} seeds)")
             ax.set_ylim(bottom=min(-0.05, ax.get_ylim()[0]))
             ax.get_legend().remove()
         fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 4), fontsize=8,
