@@ -78,8 +78,11 @@ def run_task(label: str, scenario: str, overrides: dict | None, seeds: list[int]
             per.setdefault(r, []).append(_row_stats(out["rows"][r], js))
         for c in candidates:
             sc_c = suite.load_scenario(scenario, overrides={**(overrides or {}), "default": CANDIDATES[c]})
-            rec = suite.run_seed(sc_c, seed, pi_s, [suite.DEFAULT_ROW])["rows"][suite.DEFAULT_ROW]
-            per.setdefault(c, []).append(_row_stats(rec, js))
+            res = suite.run_seed(sc_c, seed, pi_s, [suite.DEFAULT_ROW])
+            per.setdefault(c, []).append({**_row_stats(res["rows"][suite.DEFAULT_ROW], js),
+                                          "failure": res["failures"].get(suite.DEFAULT_ROW)})
+            if res["failures"]:
+                print(f"{label} seed {seed} {c}: FAILED {res['failures']}", file=sys.stderr, flush=True)
         print(f"{label} seed {seed}: {time.perf_counter() - t0:.0f} s "
               + " ".join(f"{c}={per[c][-1]['lcr0']:.3f}/{per[c][-1]['e2x']:.0f}" for c in candidates),
               file=sys.stderr, flush=True)
@@ -90,7 +93,8 @@ def run_task(label: str, scenario: str, overrides: dict | None, seeds: list[int]
         e2x = np.array([x["e2x"] for x in xs])
         s = {"lcr0": metrics.mean_ci(lcr0), "success0": metrics.mean_ci([x["success0"] for x in xs]),
              "e2x_median": float(np.median(e2x)), "reached": int(sum(x["reached"] for x in xs)),
-             "vs_best_baseline": metrics.paired_ci(best, e2x)}
+             "vs_best_baseline": metrics.paired_ci(best, e2x),
+             "failed": int(sum(bool(x.get("failure")) for x in xs))}
         if "source_as_is" in per and name != "source_as_is":
             s["lcr0_vs_source_as_is"] = metrics.paired_ci(lcr0, [x["lcr0"] for x in per["source_as_is"]])
         summary[name] = s
