@@ -186,7 +186,8 @@ def test_orchestrator_end_to_end(tiny_run):
     assert "[target  ] target" in out and "[baseline] baseline" in out and "all 7 nodes up" in out
     exp, sc, _ = load_graph_experiment("tiny")
     lines = (d / "curves.csv").read_text().splitlines()
-    assert lines[0] == "iteration,target_eval_return,baseline_eval_return"
+    assert lines[0] == ("iteration,target_target_episodes,target_eval_return,baseline_target_episodes,"
+                        "baseline_eval_return")
     assert len(lines) == 1 + sc.transfer.improve.iterations + 1
     # nothing of the run is left
     assert processes_with_env("ROS_DOMAIN_ID", str(tiny_run["domain"])) == []
@@ -261,6 +262,70 @@ def test_graph_oracle_row_equals_the_in_process_oracle_row(graph, tmp_path):
     assert _close(L["target"]["init"]["thetas"], tr.init.thetas) <= TOL
     assert _close(L["target"]["theta0"], tr.initial_policy.theta) <= TOL
     assert _close(L["target"]["improve"]["eval_returns"], tr.improve.eval_returns) <= TOL
+
+
+#: graph rows of the suite's table, each run as a graph and compared with run_seed's row (tiny budgets)
+ROW_CASES = {
+    # the default row (mapped π*_S, zero-shot, compared with π*_S as it is) with the control learner beside it
+    "transfer": ({"row": "transfer", "control": True}, {}),
+    # zero-shot hand-over through the dynamics aligner's mapping and action map
+    "mapped_dynamics": ({"row": "mapped_dynamics"}, {}),
+    # line 8 by `fit` (UMA gives no action map: a target model fitted to the alignment traces gives
+    # the actions), then tracking from there, then the selection against π*_S
+    "fit_track": ({"row": "transfer"}, {"transfer": {"aligner": {"name": "uma"}},
+                                        "default": {"init_start": "zero", "init_method": "fit_track",
+                                                    "candidates": ["source"]}}),
+}
+
+
+@pytest.mark.parametrize("case", list(ROW_CASES))
+def test_graph_rows_equal_the_in_process_rows(graph, tmp_path, case):
+    """``row:`` in a graph experiment runs that row of the suite's table (experiments.suite.row_config,
+    one definition): θ_T⁽⁰⁾, the target episodes by phase, the selection and the whole improvement
+    curve of the target learner (and of the control learner, ``control: true``) equal
+    experiments.suite.run_seed's rows of the same seed, bit for bit."""
+    from maxdt_ros.experiments.suite import run_seed
+
+    updates, overrides = ROW_CASES[case]
+    tiny = yaml.safe_load((Path(__file__).parents[1] / "config" / "graph" / "tiny.yaml").read_text())
+    tiny.update(name=f"tiny_{case}", baseline=False, **updates)
+    for key, value in overrides.items():
+        tiny["overrides"][key] = {**tiny["overrides"].get(key, {}), **value}
+    cfg_file = tmp_path / f"tiny_{case}.yaml"
+    cfg_file.write_text(yaml.safe_dump(tiny))
+    proc = _orchestrate(graph, str(cfg_file), tmp_path / "runs")
+    assert proc.proc.wait(timeout=170) == 0, proc.log_text()
+    res = json.loads((_run_dir(tmp_path / "runs") / "results.json").read_text())
+    exp, sc, _ = load_graph_experiment(str(cfg_file))
+    pi_s, _ = source_policy(sc, cache=False, log=lambda *a: None)
+    roles = {"target": exp.row, **({"control": "control"} if exp.control else {})}
+    with np.errstate(over="ignore", invalid="ignore"):
+        suite = run_seed(sc, exp.seed, pi_s, rows=list(roles.values()), lockstep=False)
+    assert not suite["failures"], suite["failures"]
+    for role, row in roles.items():
+        L, rec, summ = res["learners"][role], suite["rows"][row], res["summary"]["rows"][role]
+        assert L["failure"] is None and L["row"] == row
+        assert _close(L["theta0"], rec["theta0"]) == 0.0, (role, row)
+        assert L["episodes"] == {**rec["episodes_by_phase"], "improve": sc.transfer.improve.rollouts *
+                                 sc.transfer.improve.iterations}, (role, row)
+        assert L.get("selection") == rec.get("selection"), (role, row)
+        curve = L["improve"]["eval_returns"]
+        assert len(curve) == sc.transfer.improve.iterations + 1
+        assert _close(curve, rec["curve"][-len(curve):]) == 0.0, (role, row)  # the suite adds J(random θ) at 0
+        assert summ["start_episodes"] == rec["start_episodes"]
+        assert summ["success"] == rec["success"]
+    t = res["learners"]["target"]
+    if case == "transfer":  # zero-shot: no tracking, the mapped policy compared with π*_S as it is
+        assert t["episodes"]["line8"] == 0 and set(t["selection"]) == {"mapped", "source"}
+    if case == "mapped_dynamics":
+        assert t["episodes"]["select"] == 0 and t["episodes"]["traces"] == sc.transfer.n_target
+    if case == "fit_track":
+        assert t["episodes"]["line8"] > 0 and t["init"]["mean_returns"]
+    if exp.control:  # χ_S = 0 given: no alignment traces, its reflection the goal, no source rollouts
+        c = res["learners"]["control"]
+        assert c["episodes"]["traces"] == 0 and "traces" not in c and c["reflected_sum"] == 0.0
+        assert "/control_sim/simulator" in res["graph_nodes"]
+        assert all(e["simulator"] != "/source_sim" for e in [{"simulator": k} for k in c["envs"]])
 
 
 def test_sigint_to_the_orchestrator_leaves_no_child(graph, tmp_path):

@@ -110,7 +110,7 @@ class LearnerNode(Node):
         self.p = p
         self.role = p["role"]
         self.sc = load_scenario_from_params(p)
-        self.cfg = self.sc.transfer
+        self.cfg = self._row_config(p)
         self.sim_ns = p["simulator"] or DEFAULT_SIMULATOR[self.role]
         self.t0 = time.monotonic()
         self.phase = "starting"
@@ -145,6 +145,16 @@ class LearnerNode(Node):
                                + (f"; results to {p['results_file']}" if p["results_file"] else "")
                                + (f"; resuming from {p['checkpoint_file']} ({self.results['resumed_from']})"
                                   if self.checkpoint is not None else ""))
+
+    def _row_config(self, p: dict):
+        """The transfer config of the row this learner runs (``row``; ros/rows.py, one definition
+        with the suite's); the scenario's transfer block where ``row`` is empty."""
+        from ..rows import resolve_row
+
+        try:
+            return resolve_row(self.sc, p["row"]).cfg
+        except ValueError as exc:
+            raise ParameterError(f"parameter 'row' = {p['row']!r}: {exc}") from None
 
     def _overrides_mapping(self, text: str) -> dict:
         """``overrides`` given as a mapping in a params file (``overrides: {transfer: {m: 5}}``,

@@ -27,6 +27,13 @@ PARAMETERS = [
     Param("mapping_topic", "/alignment/chi_s", "str", "target role: InterStateMapping topic (latched)"),
     Param("source_policy_topic", "/source/policy", "str", "target role: PolicyParameters topic of pi*_S"),
     Param("baseline_init", "random", "str", "baseline role: initial policy", one_of("random", "zero")),
+    Param("row", "", "str", "target role: the row of the suite's table to run (maxdt_ros/ros/rows.py: transfer, "
+          "source_as_is, control, oracle, paper, mapped_<aligner|oracle>, <aligner>); empty: the scenario's "
+          "transfer block as written. Its line 8 is experiments.suite.row_config's"),
+    Param("mapping_file", "", "str", "target role: a given chi_S (InterStateMapping .npz) instead of waiting on "
+          "mapping_topic (the graph's control learner)"),
+    Param("alignment_traces", True, "bool", "target role: sample and publish the n_T random alignment traces "
+          "(line 1); false where chi_S is given (no target episodes are spent on them)"),
     Param("evaluate", True, "bool", "evaluate the deterministic policy on the scenario's evaluation starts "
           "before every update and after the last (the learning curve)"),
     Param("results_file", "", "str", "write the history as JSON here at the end (empty: do not); {role}, "

@@ -16,7 +16,7 @@ from ...core.mapping import procrustes_text
 from ...core.pg import PGResult, evaluate
 from ...core.policy import LinearGaussianPolicy
 from ...core.source_policy import train_source_policy
-from ...core.transfer import initial_policy, initialise_target, rng_streams, sample_traces
+from ...core.transfer import initial_target_policy, rng_streams, sample_traces
 from .. import qos
 from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg
 from ..waitset import ManualCallbackGroup
@@ -159,21 +159,28 @@ class TargetRole(Role):
         random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma,
                                                     rngs["random_init"], cfg.random_scale)
         # the alignment traces: drawn again on resume (their own stream), so the alignment node
-        # and a recorder of the resumed run get them too
-        node._set_phase("traces")
-        tgt = sample_traces(tenv, random_policy, cfg.n_target, rngs["target_traces"], cfg.target_trace_horizon)
-        node._publish_traces(tgt, tsys, "target", "target_random")
-        self.results["traces"] = {"n": tgt.n, "horizon": tgt.horizon, "states_sum": float(tgt.states.sum())}
+        # and a recorder of the resumed run get them too; none where χ_S is given (as in-process)
+        tgt = None
+        if self.p["alignment_traces"]:
+            node._set_phase("traces")
+            tgt = sample_traces(tenv, random_policy, cfg.n_target, rngs["target_traces"], cfg.target_trace_horizon)
+            node._publish_traces(tgt, tsys, "target", "target_random")
+            self.results["traces"] = {"n": tgt.n, "horizon": tgt.horizon, "states_sum": float(tgt.states.sum())}
+        self.results["row"] = self.p["row"]
+        self.results["episodes"] = {"traces": tgt.n if tgt is not None else 0}
         mapping, pi_s = self._mapping_and_source_policy(ssys, tsys)
-        senv = node._env(node.source_namespaces, ssys)
+        # connected on first use: a row whose line 8 needs no source rollout (zero-shot, χ_S = 0)
+        # never drives the source simulator
+        senv = _LazyEnv(lambda: node._env(node.source_namespaces, ssys), ssys)
         starts = tsys.sample_start(rngs["start_states"], cfg.m)
         self.results["start_states"] = starts.tolist()
         eval_starts = node._eval_starts(tsys)
         with np.errstate(over="ignore", invalid="ignore"):
-            theta0 = self._initialise(tenv, senv, tsys, pi_s, mapping, random_policy, rngs, starts)
+            theta0 = self._initialise(tenv, senv, tsys, pi_s, mapping, random_policy, rngs, starts, tgt)
             node._set_phase("target")
             improved = node._policy_gradient("target", tenv, theta0, cfg.improve, rngs["improve"], eval_starts)
         self.results["improve"] = pg_dict(improved)
+        self.results["episodes"]["improve"] = cfg.improve.rollouts * cfg.improve.iterations
         node._final(improved, "target", cfg.improve.iterations, tsys.name)
 
     def _mapping_and_source_policy(self, ssys, tsys):
@@ -187,9 +194,17 @@ class TargetRole(Role):
             self.log.info("resume: chi_S and pi*_S from the checkpoint")
         else:
             node._set_phase("waiting_mapping")
-            mapping = msg_to_mapping(node._wait_latched(
-                self.mapping_sub, MappingMsg, "inter-state mapping",
-                accept=lambda m: self._mapping_fits(m, ssys, tsys)))
+            if self.p["mapping_file"]:  # given (the graph's control learner): no alignment node
+                from ...core.mapping import InterStateMapping
+
+                mapping = InterStateMapping.load(self.p["mapping_file"])
+                if (mapping.target_dim, mapping.source_dim) != (tsys.state_dim, ssys.state_dim):
+                    raise ValueError(f"mapping_file {self.p['mapping_file']}: chi_S is {mapping.target_dim}x"
+                                     f"{mapping.source_dim}, expected {tsys.state_dim}x{ssys.state_dim}")
+            else:
+                mapping = msg_to_mapping(node._wait_latched(
+                    self.mapping_sub, MappingMsg, "inter-state mapping",
+                    accept=lambda m: self._mapping_fits(m, ssys, tsys)))
             pi_s = msg_to_policy(node._wait_latched(self.policy_sub, PolicyParameters, "source policy",
                                                     accept=lambda m: self._policy_fits(m, ssys)))
             self.log.info(f"got chi_S ({mapping.target_dim}x{mapping.source_dim}, "
@@ -201,13 +216,17 @@ class TargetRole(Role):
         self.results["source_policy"] = completed["source_policy"]
         return mapping, pi_s
 
-    def _initialise(self, tenv, senv, tsys, pi_s, mapping, random_policy, rngs, starts) -> LinearGaussianPolicy:
-        """Lines 3-8 (θ_T⁽⁰⁾), checkpointed per iteration; a failed initialisation learns from the
-        random policy, as the suite does."""
+    def _initialise(self, tenv, senv, tsys, pi_s, mapping, random_policy, rngs, starts, tgt) -> LinearGaussianPolicy:
+        """Lines 3-8 (θ_T⁽⁰⁾) as the row configures them (:func:`~maxdt_ros.core.transfer.
+        initial_target_policy`: start, method, candidates; the alignment traces ``tgt`` let ``fit``
+        fit a target model), the tracking part checkpointed per iteration; a failed initialisation
+        learns from the random policy, as the suite does."""
         node, cfg = self.node, self.cfg
+        keys = ("init", "reflected_sum", "selection")
         if "init" in self.completed:
             init = self.completed["init"]
-            self.results.update({k: init[k] for k in ("init", "reflected_sum") if k in init})
+            self.results.update({k: init[k] for k in keys if k in init})
+            self.results["episodes"].update(init.get("episodes", {}))
             self.results["failure"] = init["failure"]
             theta0 = LinearGaussianPolicy(np.asarray(init["theta0"]), random_policy.sigma, random_policy.features)
             self.results["theta0"] = theta0.theta.tolist()
@@ -219,20 +238,25 @@ class TargetRole(Role):
         node._restore_rng(rngs["init"], state)
         resume = state["state"] if state else None
         offset = node._checkpoint_iterations() if state else 0
+        episodes = {}
         try:
-            theta0, init_hist, reflected = initialise_target(
-                tenv, senv, pi_s, mapping, initial_policy(cfg, tsys, random_policy), cfg, rngs["init"], starts,
-                node._pg_callback("transfer_init", cfg.init.iterations * stages, offset, checkpoint=False, hold=True),
-                resume=resume,
-                checkpoint=lambda st: node._init_checkpoint(st, rngs["init"]))
+            theta0, init_hist, reflected, episodes, selection = initial_target_policy(
+                tenv, senv, pi_s, mapping, random_policy, cfg, rngs["init"], starts, target_traces=tgt,
+                reflected=_null_reflection(mapping, starts, tsys) if cfg.init_method != "none" else None,
+                callback=node._pg_callback("transfer_init", cfg.init.iterations * stages, offset, checkpoint=False,
+                                           hold=True),
+                resume=resume, checkpoint=lambda st: node._init_checkpoint(st, rngs["init"]))
             self.results["init"] = pg_dict(init_hist)
-            self.results["reflected_sum"] = float(np.sum(reflected))
+            self.results["reflected_sum"] = None if reflected is None else float(np.sum(reflected))
+            if selection:
+                self.results["selection"] = selection
         except ValueError as exc:
             # as the suite: a transfer that cannot produce θ_T⁽⁰⁾ learns from the random policy
             failure = str(exc)
             self.log.error(f"transfer initialisation failed: {exc}; learning from the random initial policy")
             theta0 = random_policy
-        node._complete("init", {"init": self.results.get("init"), "reflected_sum": self.results.get("reflected_sum"),
+        self.results["episodes"].update(episodes)
+        node._complete("init", {**{k: self.results.get(k) for k in keys}, "episodes": episodes,
                                 "failure": failure, "theta0": theta0.theta.tolist()})
         if self.completed["init"]["init"] is None:
             del self.completed["init"]["init"]
@@ -268,6 +292,27 @@ class TargetRole(Role):
         self.log.error(f"ignored a source policy on {self.policy_sub.topic_name}: {problem}")
         self.node._publish_diagnostics(last_error=f"source policy rejected: {problem}")
         return False
+
+
+def _null_reflection(mapping, starts, tsys):
+    """χ_S = 0 (the control): every reflected trajectory is the goal, whatever π*_S does from χ_S⁺ s_T
+    (0 · s = 0 exactly for the finite source states of a rollout from the origin), so lines 4-6 need
+    no source rollout: zeros (m, H+1, m_T), the reflection the in-process run computes. None otherwise."""
+    if mapping.metadata.get("kind") != "null" or np.any(mapping.chi_s) or np.any(mapping.target_offset):
+        return None
+    return np.zeros((len(starts), tsys.horizon + 1, tsys.state_dim))
+
+
+class _LazyEnv:
+    """An environment made on first use (``make()``); ``system`` is known before."""
+
+    def __init__(self, make, system) -> None:
+        self._make, self.system, self._env = make, system, None
+
+    def __getattr__(self, name):
+        if self._env is None:
+            self._env = self._make()
+        return getattr(self._env, name)
 
 
 class BaselineRole(Role):

@@ -10,16 +10,19 @@ from typing import Any
 import numpy as np
 
 __all__ = ["NodeSpec", "Timeouts", "GraphExperiment", "load_graph_experiment", "graph_experiment_path",
-           "load_resume", "scenario_dict", "config_dirs", "NODE_KEYS", "DEFAULT_NS", "EXECUTABLE"]
+           "load_resume", "scenario_dict", "config_dirs", "check_row", "NODE_KEYS", "DEFAULT_NS", "EXECUTABLE",
+           "FINISHING"]
 
-NODE_KEYS = ("source_sim", "target_sim", "baseline_sim", "alignment", "source_learner", "target_learner",
-             "baseline_learner")
+NODE_KEYS = ("source_sim", "target_sim", "baseline_sim", "control_sim", "alignment", "source_learner",
+             "target_learner", "baseline_learner", "control_learner")
 DEFAULT_NS = {"source_sim": "/source_sim", "target_sim": "/target_sim", "baseline_sim": "/baseline_sim",
-              "alignment": "/alignment", "source_learner": "/source", "target_learner": "/target",
-              "baseline_learner": "/baseline"}
+              "control_sim": "/control_sim", "alignment": "/alignment", "source_learner": "/source",
+              "target_learner": "/target", "baseline_learner": "/baseline", "control_learner": "/control"}
 EXECUTABLE = {"source_sim": "simulator", "target_sim": "simulator", "baseline_sim": "simulator",
-              "alignment": "alignment", "source_learner": "learner", "target_learner": "learner",
-              "baseline_learner": "learner"}
+              "control_sim": "simulator", "alignment": "alignment", "source_learner": "learner",
+              "target_learner": "learner", "baseline_learner": "learner", "control_learner": "learner"}
+#: the learners that finish (exit 0) when their work is done, and the role key each reports under
+FINISHING = {"target_learner": "target", "baseline_learner": "baseline", "control_learner": "control"}
 
 
 @dataclass
@@ -66,6 +69,12 @@ class GraphExperiment:
     #: "" aligns with the scenario's aligner; "oracle" / "control" publish the scenario's reference
     #: mapping / χ_S = 0 instead; any other value is an InterStateMapping file (.npz) to publish
     mapping: str = ""
+    #: the row of the suite's table the target learner runs (ros/rows.py): "" the scenario's transfer
+    #: block as written; transfer (the default row), source_as_is, control, oracle, paper, mapped_<aligner|oracle>,
+    #: <aligner>, a mapping_files row. A row with a given mapping implies `mapping` (which must then agree)
+    row: str = ""
+    #: also the control row (Algorithm 1 with χ_S = 0) on a simulator of its own (control_sim, control_learner)
+    control: bool = False
 
     def __post_init__(self) -> None:
         from ...core.config import ConfigError
@@ -108,7 +117,8 @@ class GraphExperiment:
 
     @property
     def active(self) -> list[str]:
-        return [k for k in NODE_KEYS if self.baseline or not k.startswith("baseline")]
+        return [k for k in NODE_KEYS if (self.baseline or not k.startswith("baseline"))
+                and (self.control or not k.startswith("control"))]
 
     def worker_namespaces(self, key: str) -> list[str]:
         ns, k = self.nodes[key].namespace, self.nodes[key].workers
@@ -155,6 +165,7 @@ def load_graph_experiment(name_or_path: str, seed: int | None = None):
     if seed is not None:
         exp.seed = int(seed)
     sc = load_scenario(exp.scenario, quick=exp.quick, overrides=exp.overrides or None)
+    check_row(exp, sc, path)
     # the nodes run in the run folder: a scenario's bags are named from where the run was started
     bags = {k: str(Path(getattr(sc, k)).expanduser().resolve()) for k in ("source_bag", "target_bag")
             if getattr(sc, k)}
@@ -197,4 +208,27 @@ def load_resume(run_dir: str | Path, seed: int | None = None):
         raise ConfigError(f"{d / 'config.yaml'}: {exc}") from None
     if seed is not None and seed != exp.seed:
         raise ConfigError(f"--seed {seed}: a resumed run keeps its seed ({exp.seed})")
-    return exp, load_scenario(str(d / "scenario.yaml")), d / "config.yaml"
+    sc = load_scenario(str(d / "scenario.yaml"))
+    check_row(exp, sc, d / "config.yaml")
+    return exp, sc, d / "config.yaml"
+
+
+def check_row(exp: GraphExperiment, sc, path) -> None:
+    """``row`` names a row the graph can run; a row with a given mapping sets ``mapping`` (a
+    ``mapping`` that says otherwise is an error)."""
+    from ...core.config import ConfigError
+    from ..rows import resolve_row
+
+    if exp.control and exp.row == "control":
+        raise ConfigError(f"{path}: control: true runs the control row beside the target's; row: control too "
+                          f"would run it twice")
+    try:
+        row = resolve_row(sc, exp.row)
+        resolve_row(sc, "control")
+    except ValueError as exc:
+        raise ConfigError(f"{path}: row: {exc}") from None
+    if row.mapping:
+        if exp.mapping and exp.mapping != row.mapping:
+            raise ConfigError(f"{path}: row {exp.row!r} uses the mapping {row.mapping!r}; mapping: {exp.mapping!r} "
+                              f"contradicts it (leave mapping out)")
+        exp.mapping = row.mapping

@@ -52,17 +52,19 @@ def _previous_bags(run_dir: Path, record_dir: Path) -> list[str]:
     return [str(b) for b in run_bags(run_dir) if b != Path(record_dir) and (b / "metadata.yaml").is_file()]
 
 
-def given_mapping_file(exp: GraphExperiment, sc, run_dir: Path) -> str:
-    """The InterStateMapping file the alignment node publishes for ``exp.mapping`` (written into the
-    run folder for "oracle" and "control", which the in-process suite's rows of those names use)."""
-    if exp.mapping not in ("oracle", "control"):
-        return str(Path(exp.mapping).resolve())
+def given_mapping_file(exp: GraphExperiment, sc, run_dir: Path, mapping: str | None = None) -> str:
+    """The InterStateMapping file the alignment node publishes for ``exp.mapping`` (or ``mapping``;
+    written into the run folder for "oracle" and "control", which the in-process suite's rows of
+    those names use)."""
+    mapping = exp.mapping if mapping is None else mapping
+    if mapping not in ("oracle", "control"):
+        return str(Path(mapping).resolve())
     from ...core.transfer import null_mapping
     from ...experiments.suite import oracle_mapping
 
     ssys, tsys = sc.source.build(), sc.target.build()
-    m = oracle_mapping(sc, ssys, tsys) if exp.mapping == "oracle" else null_mapping(ssys.state_dim, tsys.state_dim)
-    path = Path(run_dir) / f"mapping-{exp.mapping}.npz"
+    m = oracle_mapping(sc, ssys, tsys) if mapping == "oracle" else null_mapping(ssys.state_dim, tsys.state_dim)
+    path = Path(run_dir) / f"mapping-{mapping}.npz"
     path.parent.mkdir(parents=True, exist_ok=True)
     m.save(path)
     return str(path)
@@ -72,9 +74,11 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
                record_dir: Path | None = None, hold: bool = False) -> list[PlannedNode]:
     """The nodes of the run with their parameters (what goes into the params files). ``hold``:
     every learner lingers after its work (``maxdt run --hold``), so the graph stays up."""
+    from ..rows import resolve_row
+
     ns = {k: exp.nodes[k].namespace for k in NODE_KEYS}
-    sims = {k: exp.worker_namespaces(k) for k in ("source_sim", "target_sim", "baseline_sim")}
-    cfg = sc.transfer
+    sims = {k: exp.worker_namespaces(k) for k in ("source_sim", "target_sim", "baseline_sim", "control_sim")}
+    cfg = resolve_row(sc, exp.row).cfg  # the target learner's row: its aligner is the alignment node's
     t = exp.timeouts
     scenario_file = str(run_dir / "scenario.yaml")
     learner_common = {"scenario": scenario_file, "quick": False, "seed": exp.seed, "evaluate": exp.evaluate,
@@ -93,6 +97,7 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
         "source_sim": _task_parameters(sc.source),
         "target_sim": _task_parameters(sc.target),
         "baseline_sim": _task_parameters(sc.target),
+        "control_sim": _task_parameters(sc.target),
         "alignment": {
             "source_topic": f"{ns['source_learner']}/trajectories",
             "target_topic": f"{ns['target_learner']}/trajectories",
@@ -110,9 +115,16 @@ def plan_nodes(exp: GraphExperiment, sc, run_dir: Path, *, resume: bool = False,
             **({"target_bag": str(sc.target_bag)} if sc.target_bag else {}),
         },
         "source_learner": learner("source", "source_sim", linger=True),
-        "target_learner": learner("target", "target_sim", linger=hold, source_simulators=sims["source_sim"]),
+        "target_learner": learner("target", "target_sim", linger=hold, source_simulators=sims["source_sim"],
+                                  row=exp.row, alignment_traces=not exp.mapping),
         "baseline_learner": learner("baseline", "baseline_sim", linger=hold, baseline_init=exp.baseline_init),
     }
+    if exp.control:  # the control row: χ_S = 0 given, its reflection the goal (no source rollouts)
+        params["control_learner"] = {
+            **learner("target", "control_sim", linger=hold, row="control", alignment_traces=False,
+                      mapping_file=given_mapping_file(exp, sc, run_dir, "control")),
+            "results_file": str(run_dir / "learners" / "control.json"),
+            "checkpoint_file": str(run_dir / "checkpoints" / "control.json")}
     out = []
     for key in exp.active:
         exe = EXECUTABLE[key]

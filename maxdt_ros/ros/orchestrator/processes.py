@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import time
 
+from .experiment import FINISHING
 from .plan import PlannedNode
 
 __all__ = ["NodeProcesses", "NodeFailed", "Stop", "on_sigint", "on_sigterm"]
@@ -93,7 +94,7 @@ class NodeProcesses:
             if rc is None or key in finished_ok:
                 continue
             node = self.nodes_by_key[key]
-            expected_exit = node.group in ("target_learner", "baseline_learner") and rc == 0
+            expected_exit = node.group in FINISHING and rc == 0
             if expected_exit:
                 finished_ok.add(key)
                 continue

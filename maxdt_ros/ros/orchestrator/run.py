@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .experiment import GraphExperiment, _plain, load_graph_experiment, load_resume, scenario_dict
+from .experiment import FINISHING, GraphExperiment, _plain, load_graph_experiment, load_resume, scenario_dict
 from .plan import plan_nodes, write_params_file
 from .processes import NodeFailed, NodeProcesses, Stop, on_sigint, on_sigterm
 from .results import RunResults
@@ -37,7 +37,7 @@ class Run(NodeProcesses, RunResults):
         self.procs: dict = {}
         self.status = "running"
         self.failure: str | None = None
-        self.progress: dict[str, list[dict]] = {"source": [], "target": [], "baseline": []}
+        self.progress: dict[str, list[dict]] = {"source": [], "target": [], "baseline": [], "control": []}
         self.done_roles: set[str] = set()
         self.claim = None
         self.restarts: list[dict] = []
@@ -194,7 +194,8 @@ class Run(NodeProcesses, RunResults):
             signal.signal(signal.SIGTERM, prev_term)
             signal.signal(signal.SIGINT, prev_int)
 
-    _ROLES = {"source_learner": "source", "target_learner": "target", "baseline_learner": "baseline"}
+    _ROLES = {"source_learner": "source", "target_learner": "target", "baseline_learner": "baseline",
+              "control_learner": "control"}
 
     def _open(self, ctx) -> None:
         import rclpy
@@ -256,7 +257,7 @@ class Run(NodeProcesses, RunResults):
             executor.spin_once(timeout_sec=0.1)
         self.log(f"all {len(wanted)} nodes up after {time.monotonic() - self.t0:.1f} s")
         # 2. until the target (and baseline) learners are done
-        need = {roles[n.key] for n in self.plan if n.key in ("target_learner", "baseline_learner")}
+        need = {roles[n.key] for n in self.plan if n.key in FINISHING}
         deadline = time.monotonic() + self.exp.timeouts.run
         next_look = time.monotonic() + 1.0
         while True:
@@ -268,7 +269,7 @@ class Run(NodeProcesses, RunResults):
             local_done = {roles[k] for k in finished}
             if need <= (self.done_roles | local_done) and all(
                     self.procs[k].returncode == 0 or (self.hold and k in self.done_keys())
-                    for k in self.procs if k in ("target_learner", "baseline_learner")):
+                    for k in self.procs if k in FINISHING):
                 break
             if time.monotonic() > deadline:
                 raise NodeFailed(f"the run did not finish within timeouts.run = {self.exp.timeouts.run:g} s "
@@ -294,13 +295,16 @@ class Run(NodeProcesses, RunResults):
     def progress_totals(self, role: str) -> dict:
         """The phases a learner of ``role`` reports, with each one's total iterations (from the
         scenario): a progress message with another phase or total is not that learner's."""
-        cfg, sp = self.sc.transfer, self.sc.source_policy
+        from ..rows import resolve_row
+
+        sp = self.sc.source_policy
+        cfg = resolve_row(self.sc, "control" if role == "control" else self.exp.row).cfg  # the learner's row
         if role == "source":
             out = {"done": 1}
             if sp.method != "lqr":
                 out["source"] = sp.pg.iterations * max(len(sp.horizons), 1)
             return out
-        if role == "target":
+        if role in ("target", "control"):
             return {"transfer_init": cfg.init.iterations * len(cfg.init_horizons or (1,)),
                     "target": cfg.improve.iterations, "done": cfg.improve.iterations}
         return {"baseline": cfg.improve.iterations, "done": cfg.improve.iterations}
@@ -314,7 +318,9 @@ class Run(NodeProcesses, RunResults):
         from ..convert import ConversionError
 
         try:
-            d = to_dict(msg, expect={"role": role, "totals": self.progress_totals(role)})
+            # the control learner is a target learner (of the control row)
+            d = to_dict(msg, expect={"role": "target" if role == "control" else role,
+                                     "totals": self.progress_totals(role)})
         except ConversionError as exc:
             self.rejected_progress = getattr(self, "rejected_progress", 0) + 1
             if self.rejected_progress <= 3:
