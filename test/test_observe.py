@@ -161,3 +161,25 @@ def test_split_env_refuses_workers_of_another_convention():
     SplitEnv([InProcessEnv(obs), InProcessEnv(make_system("cart_pole", observe=CP_SPEC))])
     with pytest.raises(ValueError, match="SplitEnv: environment 1"):
         SplitEnv([InProcessEnv(obs), InProcessEnv(make_system("cart_pole", observe={"state": CP_SPEC["state"]}))])
+
+
+def test_dynamics_aligner_is_equivariant_under_a_convention():
+    """The same target traces seen through the convention give χ_S = P χ_S(plain): the aligner finds
+    the convention wherever it found the identity."""
+    import dataclasses
+
+    from maxdt_ros.core.align import Traces
+    from maxdt_ros.core.policy import LinearGaussianPolicy
+    from maxdt_ros.core.transfer import TransferConfig, learn_mapping, sample_traces
+
+    ssys = make_system("cart_pole")
+    plain, obs = _pair("cart_pole", {"cart_mass": 1.5, "pole_mass": 0.2}, CP_SPEC)
+    rng = np.random.default_rng(3)
+    src = sample_traces(InProcessEnv(ssys), lqr_policy(ssys, 3.0), 12, rng, 60)
+    tgt = sample_traces(InProcessEnv(plain), LinearGaussianPolicy.random(4, 1, 3.0, rng), 8, rng, 25)
+    cfg = dataclasses.replace(TransferConfig(), aligner={"name": "dynamics"}, center=False)
+    m_plain = learn_mapping(src, tgt, cfg, ssys, plain)
+    seen = Traces(obs.observation.state_from_physical(tgt.states), obs.observation.action_from_physical(tgt.actions))
+    m_obs = learn_mapping(src, seen, cfg, ssys, obs)
+    want = obs.observation.P @ m_plain.chi_s
+    np.testing.assert_allclose(m_obs.chi_s, want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
