@@ -31,8 +31,11 @@ class InterStateMapping:
         to_source(y) = source_offset + (y - target_offset) @ chi_s_pinv.T
 
     with chi_s = pinv(alpha_t.T) @ alpha_s.T and chi_s_pinv = pinv(alpha_s.T) @ alpha_t.T.
-    The offsets are the domain means when :func:`~maxdt_ros.core.uma.align` centred the
-    features, else zero. The latent embedding of a source state is (x - source_offset) @ alpha_s.
+    The aligners of :mod:`maxdt_ros.core.align` set the offsets to the systems' goals, so the
+    source goal maps to the target goal (zero goals: zero offsets); :func:`~maxdt_ros.core.uma.align`
+    called directly with ``center=True`` uses the domain means. The latent embedding of a source
+    state is (x - source_offset) @ alpha_s. ``metadata["warnings"]`` (aligners of ``core.align``):
+    what the aligner found doubtful about the traces or the fit, one sentence each.
 
     Parameters
     ----------
