@@ -167,3 +167,41 @@ def test_cart_pole_robot_record_align_control_within_2x_lqr(graph, tmp_path):
     (tmp_path / "report.json").write_text(json.dumps(report))
     assert not any(e["fell"] for e in mine), report
     assert j_mine <= 2.0 * j_lqr, report
+
+
+def test_alignment_node_aligns_a_robot_bag_as_maxdt_align_does(graph, tmp_path):
+    """The alignment node's robot-bag parameters give the mapping and policy file of ``maxdt align``
+    on the same bag, publish the mapping latched, and refuse a bag without the command topic (exit 2)."""
+    from maxdt_interfaces.msg import InterStateMapping as MappingMsg
+
+    from maxdt_ros.core.mapping import InterStateMapping
+    from maxdt_ros.core.policy_file import load_policy
+    from maxdt_ros.ros import qos
+    from maxdt_ros.ros.convert import msg_to_mapping
+    from test_foreign_bags import write_robot_bag
+
+    g = graph
+    bag = tmp_path / "bag"
+    write_robot_bag(bag, seconds=30.0, sigma=3.0, hold=5)
+    policy_cli, _ = _align(tmp_path, bag, "config/experiments/cp_to_cp.yaml", "/robot/joint_states",
+                           ["--joints", "cart", "pole"])
+    got: list = []
+    g.node.create_subscription(MappingMsg, "/al/chi_s", got.append, qos.LATCHED)
+    node = g.start("alignment", namespace="/al", label="alignment_robot", parameters={
+        "target_bag": str(bag), "target_state_topic": "/robot/joint_states", "target_command_topic": "/robot/command",
+        "joints": ["cart", "pole"], "scenario": "config/experiments/cp_to_cp.yaml", "output_topic": "/al/chi_s",
+        "policy_out": str(tmp_path / "node_policy.json"), "mapping_out": str(tmp_path / "node_mapping.npz"),
+        "exit_after": 1})
+    g.wait_until(lambda: got, 120.0, "the mapping from the robot's bag", procs=[node])
+    assert node.proc.wait(timeout=30) == 0, node.log_text(3000)
+    cli = InterStateMapping.load(tmp_path / "mapping.npz")
+    assert np.array_equal(msg_to_mapping(got[-1]).chi_s, cli.chi_s)
+    assert np.array_equal(InterStateMapping.load(tmp_path / "node_mapping.npz").chi_s, cli.chi_s)
+    assert np.array_equal(load_policy(tmp_path / "node_policy.json")[0].theta, load_policy(policy_cli)[0].theta)
+    bad = tmp_path / "bad"
+    write_robot_bag(bad, seconds=1.0, command_topic="/other/cmd")
+    node = g.start("alignment", namespace="/al2", label="alignment_bad", parameters={
+        "target_bag": str(bad), "target_state_topic": "/robot/joint_states", "target_command_topic": "/robot/command",
+        "joints": ["cart", "pole"], "scenario": "config/experiments/cp_to_cp.yaml"})
+    assert node.proc.wait(timeout=60) == 2
+    assert "parameter 'target_bag'" in node.log_text() and "no command topic /robot/command" in node.log_text()

@@ -200,8 +200,9 @@ class AlignmentNode(Node):
                 self.given = InterStateMapping.load(p["mapping_file"])
             except (OSError, ValueError) as exc:
                 raise ParameterError(f"parameter 'mapping_file' = {p['mapping_file']!r}: {exc}") from None
+        robot = bool(p["target_state_topic"] or p["target_command_topic"])  # a robot's bag: _align_robot_bag
         for key in ("source", "target"):
-            if p[f"{key}_bag"] and self.given is None:
+            if p[f"{key}_bag"] and self.given is None and not robot:
                 try:
                     what = self.domains[key].load_bag(p[f"{key}_bag"], p[f"{key}_bag_role"],
                                                       p[f"{key}_bag_topic"], p[f"n_{key}"], p[f"{key}_system"])
@@ -218,6 +219,9 @@ class AlignmentNode(Node):
         self.started = time.monotonic()
         self._pub = self.create_publisher(MappingMsg, p["output_topic"], qos.LATCHED)
         self._diag = status_publisher(self)
+        if robot and self.given is None:
+            self._align_robot_bag(p)
+            return
         if self.given is not None:
             self._pub.publish(mapping_to_msg(self.given, stamp=self.get_clock().now().to_msg()))
             self.published = 1
@@ -235,6 +239,42 @@ class AlignmentNode(Node):
         self.get_logger().info((f"waiting for {' and '.join(wait)}" if wait else "both domains from bags")
                                + f"; chi_S goes to {p['output_topic']}")
         self._maybe_align()
+
+    def _align_robot_bag(self, p: dict) -> None:
+        """Phase I on a foreign robot's bag (maxdt_ros.ros.robot_transfer, as ``maxdt align
+        --target-state-topic``): publish the mapping latched, write mapping_out / policy_out. A bag
+        that cannot be aligned stops the node at start-up naming it (exit 2)."""
+        from ...bags import BagError
+        from ..robot_transfer import transfer_to_robot
+
+        if not (p["target_bag"] and p["target_state_topic"] and p["target_command_topic"]):
+            raise ParameterError("parameter 'target_state_topic': a robot's bag needs target_bag, target_state_topic "
+                                 "and target_command_topic")
+        given = getattr(self, "_parameter_overrides", None) or {}
+        cfg = None if p["scenario"] and "aligner" not in given else self.cfg  # the scenario's transfer section
+        try:
+            res = transfer_to_robot(
+                p["target_bag"], state_topic=p["target_state_topic"], command_topic=p["target_command_topic"],
+                target_system=p["target_system"] or None, scenario=p["scenario"] or None,
+                source_bag=p["source_bag"] or None, source_role=p["source_bag_role"] or None, cfg=cfg,
+                joints=p["joints"], state_map=p["state_map"], start_time=p["robot_start_time"],
+                end_time=p["robot_end_time"] or None, n_source=p["n_source"] if "n_source" in given else None,
+                n_target=p["n_target"] if "n_target" in given else None, mapping_out=p["mapping_out"] or None,
+                policy_out=p["policy_out"] or None, log=self.get_logger().info)
+        except (BagError, ValueError) as exc:
+            raise ParameterError(f"parameter 'target_bag' = {p['target_bag']!r}: {exc}") from None
+        mapping, s = res["mapping"], res["summary"]
+        self._pub.publish(mapping_to_msg(mapping, stamp=self.get_clock().now().to_msg()))
+        self.published = 1
+        self.domains["target"].states = [res["traces"].states]
+        self.domains["target"].actions = [res["traces"].actions]
+        self._publish_diagnostics()
+        self.get_logger().info(
+            f"published chi_S from the robot's bag {s['bag']} ({s['robot_seconds']:.1f} s of robot time, {s['traces']} "
+            f"traces of {s['horizon']} steps of {s['dt']:g} s; cuts {s['cuts']}; source {s['source']}; aligner "
+            f"{s['aligner']}) on {p['output_topic']}" + (f"; policy {s['policy']}" if "policy" in s else "")
+            + (f"; mapping {s['mapping']}" if "mapping" in s else ""))
+        self._log_mapping_warnings(mapping)
 
     def _publish_diagnostics(self) -> None:
         d = {

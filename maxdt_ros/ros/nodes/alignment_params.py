@@ -39,6 +39,22 @@ PARAMETERS = [
     Param("aligner", "uma", "str", "aligner of core.align (uma, dynamics, gw, anchored)"),
     Param("aligner_params", "", "str", "the aligner's parameters as a JSON/YAML mapping string; empty: defaults"),
     Param("mapping_file", "", "str", "publish this InterStateMapping .npz instead of aligning"),
+    # a foreign robot's bag (its state and command topics) as the target side (issue 18)
+    Param("target_state_topic", "", "str", "target_bag is a robot's bag: its sensor_msgs/JointState, sensor_msgs/Imu "
+          "or StateBatch topic (resampled onto the target task's dt, cut into traces; maxdt_ros.bags.foreign)"),
+    Param("target_command_topic", "", "str", "the robot's std_msgs/Float64MultiArray command topic in target_bag"),
+    Param("joints", None, "str_list", "JointState: one joint per position coordinate of the target task, in its order"),
+    Param("state_map", None, "str_list", "instead of joints: '<joint>.position' / '<joint>.velocity' per state "
+          "coordinate (Imu: roll, pitch, yaw, roll_rate, pitch_rate, yaw_rate, p, q, r)"),
+    Param("robot_start_time", 0.0, "float", "excitation segment: robot seconds from the bag's first state",
+          nonnegative),
+    Param("robot_end_time", 0.0, "float", "excitation segment end (0: the end of the bag)", nonnegative),
+    Param("scenario", "", "str", "with a robot's bag: the scenario (name or file) whose pi*_S is the source (when "
+          "source_bag is empty), whose target task is the robot's (unless target_system) and whose transfer "
+          "section configures the aligner (unless aligner is given)"),
+    Param("mapping_out", "", "str", "with a robot's bag: also write the mapping here (.npz)"),
+    Param("policy_out", "", "str", "with a robot's bag: write the transferred policy a_T = C pi*_S(chi_S+ s_T) here "
+          "(JSON, for the controller node)"),
     Param("max_wait", 0.0, "float", "seconds to wait for enough traces before failing; 0 = forever", nonnegative),
     Param("exit_after", 0, "int", "exit (code 0) after publishing this many mappings; 0 = keep running",
           lambda v: None if v >= 0 else "must be >= 0"),
