@@ -8,7 +8,12 @@ orthogonal to it), against the scenario's oracle (identity for same-domain scena
 scenario's hand-made ``oracle:`` where the suite provides one).
 
     python benchmarks/bench_aligners.py [--scenarios sm_to_sm,cp_to_cp] [--seeds 1000-1004]
-                                        [--aligners uma,dynamics,gw,anchored1,...] [--quick]
+                                        [--aligners uma,dynamics,gw,anchored1,...] [--quick] [--zero-shot]
+
+``--zero-shot``: for mappings with a hand-over in their metadata (dynamics: ``action_map`` C, or
+``reflection_gain`` K_T across domains), π*_S pushed through the mapping, zero target episodes:
+a_T = C π*_S(χ_S⁺-mapped s_T), resp. a_T = K_T (s_T − g_T), evaluated on the scenario's evaluation
+starts: log₁₀ J/J* and success (J*: the target's LQR).
 
 Seeds default to 1000-1004: the reported seeds (100-109) are never used to choose anything.
 """
@@ -120,12 +125,30 @@ def traces(sc, ssys, tsys, pi_s, seed):
     return src, tgt
 
 
+def handed_over(m, pi_s, ssys, tsys):
+    """π*_S through the mapping's action map (or the reflection gain), as a target policy; None without one."""
+    g_s, g_t = m.source_offset, m.target_offset
+    if "action_map" in m.metadata and pi_s.features == "state_bias":
+        C = np.asarray(m.metadata["action_map"])
+        n = ssys.state_dim
+        K, c = pi_s.theta[:n].T, pi_s.theta[n]
+        KT = C @ K @ m.chi_s_pinv  # a_T = C (K (g_S + χ⁺ (s − g_T)) + c)
+        bias = C @ (c + K @ (g_s - m.chi_s_pinv @ g_t))
+    elif "reflection_gain" in m.metadata:
+        KT = np.asarray(m.metadata["reflection_gain"])
+        bias = -KT @ g_t
+    else:
+        return None
+    return LinearGaussianPolicy(np.vstack([KT.T, bias[None, :]]), pi_s.sigma[:1].repeat(tsys.action_dim), "state_bias")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenarios", default=",".join(suite.SCENARIOS))
     ap.add_argument("--seeds", default="1000-1004", help="a range a-b or a comma list (never 100-109 to choose)")
     ap.add_argument("--aligners", default=DEFAULT, help=f"comma list of {', '.join(ALIGNERS)}")
     ap.add_argument("--quick", action="store_true", help="the scenarios' quick settings")
+    ap.add_argument("--zero-shot", action="store_true", help="evaluate π*_S handed over through each mapping")
     args = ap.parse_args(argv)
     if "-" in args.seeds:
         a, b = (int(x) for x in args.seeds.split("-"))
@@ -140,6 +163,14 @@ def main(argv=None) -> int:
         ssys, tsys = sc.source.build(), sc.target.build()
         pi_s, _ = suite.source_policy(sc, log=lambda *a: print(*a, file=sys.stderr))
         ref, ref_kind = reference(sc, ssys, tsys)
+        if args.zero_shot:
+            from maxdt_ros.core.lqr import lqr_policy
+            from maxdt_ros.core.metrics import log_cost_ratio, success
+            from maxdt_ros.core.pg import evaluate, rollout
+
+            tenv = InProcessEnv(tsys)
+            ev = tsys.sample_start(np.random.default_rng(sc.evaluation.seed), sc.evaluation.starts)
+            j_star = evaluate(tenv, lqr_policy(tsys, sc.transfer.sigma), ev)
         rows: dict = {}
         for seed in seeds:
             src, tgt = traces(sc, ssys, tsys, pi_s, seed)
@@ -170,6 +201,12 @@ def main(argv=None) -> int:
                     # ‖χ G_S − G_T C‖/‖χ G_S‖ of the reported action map (dynamics, intertwine)
                     r["action_map_residual"].append(m.metadata.get("action_map_residual"))
                     r["warnings"].append(list(m.metadata.get("warnings", [])))
+                    pol = handed_over(m, pi_s, ssys, tsys) if args.zero_shot else None
+                    if pol is not None:
+                        j = evaluate(tenv, pol, ev)
+                        r.setdefault("zero_shot_log_ratio", []).append(float(log_cost_ratio(j, j_star)))
+                        r.setdefault("zero_shot_success", []).append(
+                            float(success(tsys, rollout(tenv, pol, ev, None, None).states).mean()))
         for r in rows.values():
             d = np.asarray(r["distance"], float)
             r["distance_median"] = float(np.nanmedian(d)) if np.isfinite(d).any() else None
