@@ -357,3 +357,40 @@ def test_bad_parameters_are_named(graph, tmp_path):
     for name in "aefg":  # nothing left behind by a recorder that did not start
         assert not (tmp_path / name).exists(), name
     assert bags.bag_info(tmp_path / "d")["messages"] == 0  # failed discovery: an empty, valid bag
+
+
+def test_a_late_matching_recorder_records_every_policy_and_no_silent_topic(graph, tmp_path):
+    """Issue 19, defect 6: a recorder whose subscription matches the learner's only after the
+    policies were published (discovery takes 0.35 s or 2.3 s; a whole source training can be
+    faster, so a recorder started first missed 79 of 81) records every one of them: the policy
+    topic keeps the last 100 for late joiners, not 1. A learner advertises no topic it never
+    publishes (the baseline's trajectories)."""
+    from pathlib import Path
+
+    from maxdt_ros.experiments.suite import load_scenario
+
+    g = graph
+    config = Path(__file__).resolve().parents[1] / "config"
+    g.start("simulator", namespace="/source_sim", params_file=config / "simulator_mass_spring_damper.yaml")
+    baseline = g.start("learner", namespace="/baseline", params_file=config / "learner.yaml",
+                       parameters={"results_file": "", "connect_timeout": 600.0})  # waits: no /baseline_sim
+    source = g.start("learner", namespace="/source", params_file=config / "learner.yaml")  # lingers when done
+    sc = load_scenario("sm_to_sm", quick=True)
+    published = sc.source_policy.pg.iterations + 1  # every iteration's policy, then pi*_S
+    g.wait_until(lambda: "phase: done" in source.log_text(), 300, "the source learner to finish")
+    assert source.log_text().count(" iteration ") + 1 == published, source.log_text()
+    bag = tmp_path / "bag"
+    rec = g.start("recorder", parameters={"output": str(bag), "topics": ["/source/policy"], "flush_period": 0.5})
+
+    def recorded() -> int:
+        try:
+            return {t["topic"]: t["count"] for t in bags.bag_info(bag)["topics"]}.get("/source/policy", 0)
+        except Exception:  # noqa: BLE001 - no flush yet
+            return 0
+
+    g.wait_until(lambda: recorded() >= published, 60, f"{published} policies in the bag")
+    assert _stop(rec, signal.SIGINT) == 0, rec.log_text()
+    assert recorded() == published, rec.log_text(3000)
+    topics = dict(g.node.get_topic_names_and_types())
+    assert "/baseline/progress" in topics and "/baseline/trajectories" not in topics, sorted(topics)
+    assert baseline.alive()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
-__all__ = ["STATE", "COMMAND", "LATCHED", "TRAJECTORIES", "ROLLOUTS", "PROGRESS", "SENSOR", "FREERUN_COMMAND",
+__all__ = ["STATE", "COMMAND", "LATCHED", "TRAJECTORIES", "ROLLOUTS", "PROGRESS", "SENSOR", "FREERUN_COMMAND", "POLICY",
            "SERVICE"]
 
 
@@ -31,6 +31,11 @@ TRAJECTORIES = _reliable(100, latched=True)
 ROLLOUTS = _reliable(100, latched=True)
 #: learning progress, one message per iteration
 PROGRESS = _reliable(100, latched=True)
+#: a learner's policy after every update, the last 100 kept: a reader that matches late (a recorder
+#: started first still matches 0.35 s or 2.3 s after the learner starts, when a source training may
+#: be over) gets every one of them, not only the last; a reader that wants the current policy
+#: subscribes with depth 1 (LATCHED) and gets the newest
+POLICY = _reliable(100, latched=True)
 #: the reset service (and a client that bursts requests): rclpy's default keeps 10 requests, so a
 #: burst of 40 from one client got 14-25 answers; this one keeps 256 (a client's own response
 #: queue must be as deep to take that many answers at once)

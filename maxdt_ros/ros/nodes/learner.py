@@ -117,7 +117,9 @@ class LearnerNode(Node):
         self.envs: list = []
         self.results: dict = {"role": self.role, "seed": p["seed"], "scenario": self.sc.name,
                               "quick": p["quick"], "node": self.get_fully_qualified_name(), "status": "running"}
-        self._traj_pub = self.create_publisher(TrajectoryBatch, "trajectories", qos.TRAJECTORIES)
+        # the alignment traces: the source and target roles only (no topic is advertised that stays silent)
+        self._traj_pub = self.create_publisher(TrajectoryBatch, "trajectories", qos.TRAJECTORIES) \
+            if self.role in ("source", "target") else None
         self._rollouts_pub = self.create_publisher(TrajectoryBatch, "rollouts", qos.ROLLOUTS)
         self.sim_namespaces = [n for n in (p["simulators"] or []) if n.strip()] or [self.sim_ns]
         self.source_namespaces = [n for n in (p["source_simulators"] or []) if n.strip()] or \
@@ -132,7 +134,7 @@ class LearnerNode(Node):
             self.results["resumed_from"] = {"phase": (self.checkpoint.get("current") or {}).get("phase"),
                                             "completed": sorted(self._ck["completed"]),
                                             "iterations": self._checkpoint_iterations()}
-        self._policy_pub = self.create_publisher(PolicyParameters, "policy", qos.LATCHED)
+        self._policy_pub = self.create_publisher(PolicyParameters, "policy", qos.POLICY)  # the last 100 kept
         self._progress_pub = self.create_publisher(LearningProgress, "progress", qos.PROGRESS)
         self._diag_pub = status_publisher(self)
         self.task = ROLES[self.role](self)  # what this role does (learner_roles); the target role subscribes here
@@ -408,7 +410,7 @@ class LearnerNode(Node):
         """Wait (bounded) until every reliable reader acknowledged what was published: what this
         learner published before it stops reaches the orchestrator and a recorder."""
         deadline = time.monotonic() + seconds
-        for pub in (self._rollouts_pub, self._progress_pub, self._policy_pub, self._traj_pub):
+        for pub in (p for p in (self._rollouts_pub, self._progress_pub, self._policy_pub, self._traj_pub) if p):
             try:
                 pub.wait_for_all_acked(_duration(max(0.0, deadline - time.monotonic())))
             except Exception:  # noqa: BLE001 - the context may be gone

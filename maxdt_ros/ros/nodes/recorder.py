@@ -15,8 +15,10 @@ follows the publishers present when subscribing (transient-local if they all are
 trajectory histories are recorded too; best-effort if any is), else reliable + volatile (or
 transient-local for the topics in ``transient_local_topics``). A recorder started after the
 publishers gets, of each latched topic, only what the publisher still keeps (ROS semantics): the
-last message of a depth-1 topic (``policy``, ``chi_s``), the last 100 of ``trajectories``,
-``rollouts`` and ``progress``; start it first (``maxdt run --record`` does) to record everything.
+last message of a depth-1 topic (``chi_s``), the last 100 of ``policy``, ``trajectories``,
+``rollouts`` and ``progress``; start it first (``maxdt run --record`` does) to record everything
+(a subscription matches 0.35 s or 2.3 s after its publisher appears: the learners' topics keep 100
+for such a late reader).
 
 Flush and crash policy (see :class:`maxdt_ros.bags.BagWriter`): the bag is a rosbag2 split bag,
 one storage file per flush; a flush happens every ``flush_period`` seconds and every
