@@ -94,6 +94,10 @@ class RunResults:
                             "start_episodes": start}
         return curves
 
+    def _learner_episodes(self, role: str) -> dict | None:
+        L = self._read_learners().get(role)
+        return L.get("episodes") if isinstance(L, dict) else None
+
     def _row_label(self, role: str) -> str:
         if role == "baseline":
             return f"PG from θ = 0" if self.exp.baseline_init == "zero" else "PG from the random θ"
@@ -206,17 +210,28 @@ class RunResults:
                 w.writerow([i] + [x for c in curves.values() for x in (
                     (c["episodes"][i], c["returns"][i]) if i < len(c["returns"]) else ("", ""))])
         try:
-            from ...experiments.plots import plot_curves
+            from ...experiments.plots import _pyplot, plot_curves, save_figure
 
             order = [r for r in ("control", "baseline", "target") if r in curves and curves[r]["returns"]]
-            labels = {r: self._row_label(r) + " (graph)" for r in order}
-            plot_curves(self.dir / "curves.png",
-                        {labels[r]: np.asarray(curves[r]["returns"], dtype=float)[None, :] for r in order},
-                        x={labels[r]: curves[r]["episodes"] for r in order},
-                        title=f"{self.exp.name}: {self.sc.name}, seed {self.exp.seed}",
+            labels = {r: self._row_label(r) for r in order}
+            fig, ax = _pyplot().subplots(figsize=(7.2, 4.6), dpi=110)
+            plot_curves(None, {labels[r]: np.asarray(curves[r]["returns"], dtype=float)[None, :] for r in order},
+                        x={labels[r]: curves[r]["episodes"] for r in order}, ax=ax,
+                        title=f"{self.exp.name}: {self.sc.name}, seed {self.exp.seed}, as a ROS 2 graph",
                         reference=("LQR J*", j_star) if j_star is not None else None,
                         threshold=("2 J*", 2.0 * j_star) if j_star is not None else None,
-                        xlabel="target episodes", ylabel="J (Eq. 1, evaluation starts)", symlog=True,
-                        mark_start=True)
+                        xlabel="target episodes (alignment traces, line 8, selection, then z_T per iteration)",
+                        ylabel="J on the evaluation starts (0 is best)", symlog=True, mark_start=True)
+            for r in order:  # what each row spent before its first policy
+                c = curves[r]
+                spent = {k: v for k, v in ((self._learner_episodes(r) or {}).items()) if k != "improve" and v}
+                names = {"traces": "alignment-trace", "line8": "line-8", "select": "selection"}
+                text = " + ".join(f"{v} {names.get(k, k)}" for k, v in spent.items()) + " episodes" if spent else \
+                    "no episodes"
+                ratio = f"{c['returns'][0] / j_star:.3g} J* " if j_star else ""
+                ax.annotate(f"{ratio}after {text}", (c["episodes"][0], c["returns"][0]),
+                            textcoords="offset points", xytext=(6, 6), fontsize=7)
+            ax.legend(fontsize=8, loc="center right")
+            save_figure(fig, self.dir / "curves.png")
         except Exception as exc:  # noqa: BLE001 - a plot failure must not lose the results
             self.log(f"  (plot failed: {exc})")
