@@ -1,8 +1,9 @@
 # Alignment node: `ros2 run maxdt_ros alignment --ros-args --params-file <this> -r __ns:=/alignment`.
 # n_source / n_target match config/learner.yaml (sm_to_sm with quick: true publishes 8 source and
 # 4 target traces, once): the node aligns when it holds that many and, until then, says every 10 s
-# what it waits for. For full budgets (quick: false) set them to the scenario's 20 and 10. The other
-# values are TransferConfig's defaults (maxdt_ros/core/transfer.py).
+# what it waits for. For full budgets (quick: false) set them to the scenario's 20 and 10. aligner
+# is the scenario's (transfer.aligner), so the graph learns the scenario's chi_S; the other values are
+# TransferConfig's defaults (maxdt_ros/core/transfer.py).
 /**/alignment:
   ros__parameters:
     source_topic: /source/trajectories
@@ -19,3 +20,5 @@
     constraint: joint    # joint | within
     center: false
     stride: 1
+    aligner: dynamics    # = sm_to_sm's transfer.aligner (the node's default is the paper's uma)
+    aligner_params: ""   # sm_to_sm's aligner takes its defaults

@@ -61,6 +61,7 @@ def test_readme_hand_started_graph_finishes(graph, tmp_path):
         assert res["status"] == "done" and res["role"] == role and res["scenario"] == "sm_to_sm"
     align_log = procs["/alignment"].log_text()
     assert "published chi_S #1" in align_log
+    assert "aligner dynamics" in align_log  # the scenario's aligner (issue 19, defect 3), not the node's uma
 
 
 def test_a_mismatched_simulator_is_an_error_naming_both_values(graph):

@@ -76,3 +76,27 @@ def test_a_mapping_given_with_p_is_one_clear_line():
     lines = [ln for ln in (out.stdout + out.stderr).splitlines() if ln.strip()]
     assert out.returncode == 2 and len(lines) == 1, out
     assert "a string holding YAML needs inner quotes: -p 'overrides:=\"{transfer: {m: 5}}\"'" in lines[0]
+
+
+def test_the_readme_alignment_commands_use_the_scenario_aligner():
+    """Defect 3: every `ros2 run maxdt_ros alignment` line of the README, and config/alignment.yaml
+    that the hand-started graph uses, align with the scenario's aligner (sm_to_sm: dynamics), not
+    the node's default (uma): else the node's χ_S is another one than `maxdt align --config` and
+    the in-process run give."""
+    from maxdt_ros.experiments.suite import load_scenario
+
+    cfg = REPO / "config"
+    learners = yaml.safe_load((cfg / "learner.yaml").read_text())
+    spec = load_scenario(learners["/target/learner"]["ros__parameters"]["scenario"]).transfer.aligner
+    name, params = spec["name"], {k: v for k, v in spec.items() if k != "name"}
+    al = yaml.safe_load((cfg / "alignment.yaml").read_text())["/**/alignment"]["ros__parameters"]
+    assert al.get("aligner") == name and (yaml.safe_load(al.get("aligner_params") or "{}") or {}) == params, al
+    text = (REPO / "README.md").read_text().replace("\\\n", " ")
+    lines = [ln.split("#")[0] for ln in text.splitlines() if ln.startswith("ros2 run maxdt_ros alignment ")]
+    assert len(lines) >= 2, lines
+    for ln in lines:
+        argv = shlex.split(ln)
+        if "--params-file" in argv:
+            assert argv[argv.index("--params-file") + 1] == "config/alignment.yaml", ln
+        else:
+            assert f"aligner:={name}" in argv, ln
