@@ -169,3 +169,13 @@ def test_alignment_node_logs_the_mappings_warnings(tmp_path):
         g.close()
     line = next(x for x in text.splitlines() if "never excited" in x)
     assert "WARN" in line and "target state 'x_dot'" in line and "chi_S #1 (dynamics)" in line
+
+
+def test_target_traces_of_a_noiseless_linear_policy_make_an_ill_conditioned_fit():
+    """a = K s + c exactly: the fit cannot tell G_T from F_T; dynamics says so, naming a regressor."""
+    s_sys, t_sys, pi, src, _ = _cp_pair()
+    ro = sample_traces(InProcessEnv(t_sys), lqr_policy(t_sys, 1.0), 10, np.random.default_rng(SEED + 3), 25,
+                       stochastic=False)
+    m = align("dynamics", src, Traces(ro.states, ro.actions), {}, AlignContext(s_sys, t_sys, pi))
+    w = [x for x in m.metadata["warnings"] if "target dynamics fit ill-conditioned" in x]
+    assert len(w) == 1 and "nearly a combination of the other regressors" in w[0], m.metadata["warnings"]

@@ -127,7 +127,7 @@ def check_distinct(aligner: str, points: np.ndarray, side: str, need: int, what:
 def check_fit(aligner: str, model, labels: list[str], side: str) -> list[str]:
     """A warning when the dynamics fit's design is ill-conditioned, naming its least-determined regressor."""
     cond = getattr(model, "cond", None)
-    if cond is None or not np.isfinite(cond) or cond <= ILL_CONDITIONED:
+    if cond is None or not cond > ILL_CONDITIONED:  # inf (a zero column) is ill-conditioned too
         return []
     i = int(getattr(model, "weakest", -1))
     who = labels[i] if 0 <= i < len(labels) else "a regressor"
