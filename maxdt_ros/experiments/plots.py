@@ -105,9 +105,13 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
         group = [sc for sc in scenarios if sc.kind == kind and runs.get(sc.name)]
         if not group:
             continue
-        fig, axes = plt.subplots(1, len(group), figsize=(4.2 * len(group), 4.0), dpi=100, squeeze=False)
+        ncol = min(len(group), 3)
+        nrow = -(-len(group) // ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.6 * nrow + 0.9), dpi=100, squeeze=False)
+        for ax in axes.ravel()[len(group):]:
+            ax.set_visible(False)
         handles = {}
-        for ax, sc in zip(axes[0], group):
+        for ax, sc in zip(axes.ravel(), group):
             rs = runs[sc.name]
             for row in [r for r in PLOT_ROWS if r in rs[0]["rows"]]:
                 # a row's curve starts where its own policy is first evaluated (θ0, after the
@@ -125,6 +129,7 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
                 handles.setdefault(line.get_label(), line)
             ax.axhline(np.log10(2.0), color="k", linewidth=0.8, linestyle=(0, (1, 3)), label="2 × optimal cost")
             ax.set_xscale("symlog", linthresh=10)  # the zero-shot rows start at 0-50 episodes, budgets run to 5,000
+            ax.set_xlim(left=0)
             label_axes(ax, "target episodes (symlog)", "log₁₀(J / J*)", f"{sc.name} ({len(rs)} seeds)")
             ax.set_ylim(bottom=min(-0.05, ax.get_ylim()[0]))
             ax.get_legend().remove()
@@ -132,7 +137,7 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
                    frameon=False)
         fig.suptitle("cost ratio to the LQR optimum against target episodes spent: mean over seeds, 95 % bands",
                      fontsize=9)
-        written.append(save_figure(fig, Path(out) / fname, rect=(0, 0.12, 1, 0.96)))
+        written.append(save_figure(fig, Path(out) / fname, rect=(0, 0.9 / (3.6 * nrow + 0.9), 1, 0.97)))
     return written
 
 
