@@ -100,3 +100,63 @@ def test_the_readme_alignment_commands_use_the_scenario_aligner():
             assert argv[argv.index("--params-file") + 1] == "config/alignment.yaml", ln
         else:
             assert f"aligner:={name}" in argv, ln
+
+
+def _readme_quadrotor():
+    """The README's quadrotor paragraph and its example: (text, simulator argv, published data)."""
+    text = (REPO / "README.md").read_text()
+    body = text[text.index("**The quadrotor is attitude-only**"):]
+    block = re.search(r"```[^\n]*\n(.*?)```", body, re.S).group(1)
+    lines = [shlex.split(ln) for ln in block.splitlines() if ln.strip()]
+    sim = next(ln for ln in lines if ln[:4] == ["ros2", "run", "maxdt_ros", "simulator"])
+    pub = next(ln for ln in lines if ln[:3] == ["ros2", "topic", "pub"])
+    return body[:body.index("```")], sim, yaml.safe_load(pub[-1])["data"]
+
+
+def test_quadrotor_mass_and_free_run_start_are_as_the_readme_says(graph):
+    """Defect 8: the README says what params.mass does (not much: attitude model) and that a
+    free-run quadrotor keeps its start rates; its example starts at rest and rolls at the rate it
+    states."""
+    import numpy as np
+    from std_msgs.msg import Float64MultiArray
+
+    from maxdt_interfaces.msg import StateBatch
+    from maxdt_ros.core.systems import make_system
+    from maxdt_ros.ros import qos
+    from maxdt_ros.ros.convert import msg_to_states
+
+    text, sim, data = _readme_quadrotor()
+    a = np.array([data])
+
+    def roll_out(steps, x, **params):
+        q = make_system("quadrotor", params=params)
+        for _ in range(steps):
+            x = q.step(x, a)
+        return x
+
+    at_rest = np.zeros((1, 6))
+    by_mass = [roll_out(50, at_rest, mass=m) for m in (0.52, 0.6, 5.0)]
+    assert max(np.abs(x - by_mass[0]).max() for x in by_mass) < 3e-5 and "< 3·10⁻⁵ rad after 50 steps" in text
+    assert np.abs(roll_out(50, at_rest, inertia_x=0.008) - by_mass[0]).max() > 0.01
+    q = make_system("quadrotor")
+    x = q.sample_start(np.random.default_rng(0), 1)  # the free-run start of seed 0
+    for _ in range(400):
+        x = q.step(x, np.zeros((1, 4)))
+    said = float(re.search(r"roll about (−?[0-9.]+) rad after 8 s", text).group(1).replace("−", "-"))
+    assert abs(x[0, 0] - said) < 0.01, x
+    # the example as written: at rest until commanded, then the stated roll acceleration
+    g = graph
+    proc = g.run_command([sys.executable, "-m", "maxdt_ros.ros.nodes.simulator", *sim[4:]], label="quadrotor")
+    states = g.subscribe(StateBatch, "/sim/state", qos.STATE)
+    g.wait_until(lambda: len(states) >= 5, 60, "free-run states on /sim/state", procs=[proc])
+    assert not any(msg_to_states(m).any() for m in states[:5]), msg_to_states(states[0])
+    cmd = g.node.create_publisher(Float64MultiArray, "/sim/command", qos.FREERUN_COMMAND)
+    g.wait_until(lambda: cmd.get_subscription_count() >= 1, 30, "the simulator on /sim/command", procs=[proc])
+    cmd.publish(Float64MultiArray(data=[float(v) for v in data]))
+    g.wait_until(lambda: msg_to_states(states[-1])[0, 3] > 0.05, 30, "the quadrotor to roll", procs=[proc])
+    s1 = states[-1]
+    g.wait_until(lambda: states[-1].step >= s1.step + 10, 30, "10 more steps", procs=[proc])
+    s2 = states[-1]
+    accel = (msg_to_states(s2)[0, 3] - msg_to_states(s1)[0, 3]) / ((s2.step - s1.step) * q.dt)
+    stated = float(re.search(r"about ([0-9.]+) rad/s² with inertia_x", text).group(1))
+    assert abs(accel - stated) < 0.01, accel

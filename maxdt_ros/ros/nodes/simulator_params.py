@@ -25,7 +25,8 @@ PARAMETERS = [
           lambda v: None if v >= 0 else "must be >= 0"),
     Param("action_limit", None, "float_list", "per-action saturation limits; unset = the system's default "
           "(declared with that value, so `ros2 param dump` shows and reloads it)"),
-    Param("start_spread", None, "float_list", "free-run start states are drawn from goal +- start_spread; "
+    Param("start_spread", None, "float_list", "free-run start states are drawn from goal +- start_spread, "
+          "rates included (an undamped quadrotor keeps turning at them with no command; zeros start at rest); "
           "unset = the system's default (declared with that value)"),
     Param("seed", 0, "int", "seed of the free-run start states only (the dynamics are deterministic)",
           lambda v: None if v >= 0 else "must be >= 0 (a numpy seed)"),
@@ -49,4 +50,7 @@ RUNTIME_NOTE = ("changeable at run time (ros2 param set): validated, a bad value
 SYSTEM_DEFAULTS = {"action_limit": "default_action_limit", "start_spread": "default_start_spread"}
 
 EXTRA_HELP = ("physical parameters: params.<name> (e.g. -p params.pole_mass:=0.2, or a `params:` mapping in a "
-              "--params-file); `maxdt systems` lists each system's parameters.")
+              "--params-file); `maxdt systems` lists each system's parameters. The quadrotor is attitude-only: "
+              "params.mass sets only the hover thrust m g / 4 (the bound of action_limit and the rotor speeds), "
+              "so it hardly changes the rotational dynamics; inertia_x/y/z, arm_length and the thrust and drag "
+              "factors do.")
