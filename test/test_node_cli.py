@@ -160,3 +160,22 @@ def test_quadrotor_mass_and_free_run_start_are_as_the_readme_says(graph):
     accel = (msg_to_states(s2)[0, 3] - msg_to_states(s1)[0, 3]) / ((s2.step - s1.step) * q.dt)
     stated = float(re.search(r"about ([0-9.]+) rad/s² with inertia_x", text).group(1))
     assert abs(accel - stated) < 0.01, accel
+
+
+def test_a_reloaded_learner_dump_does_not_reuse_the_old_runs_files(tmp_path):
+    """Defect 8: parameters that name another run's results or checkpoint file (a reloaded `ros2
+    param dump` of an orchestrated learner) are refused, naming the file; resume: true continues it."""
+    from maxdt_ros.ros.params import ParameterError
+
+    old_results, old_ck = tmp_path / "learners" / "target.json", tmp_path / "checkpoints" / "target.json"
+    for f in (old_results, old_ck):
+        f.parent.mkdir(parents=True)
+        f.write_text("{}")
+    before = {f: f.read_text() for f in (old_results, old_ck)}
+    common = ["-p", "scenario:=sm_to_sm", "-p", "quick:=true"]
+    with pytest.raises(ParameterError, match=r"parameter 'results_file' = '.*learners/target.json': exists already"):
+        _learner_scenario(tmp_path, *common, "-p", f"results_file:={old_results}")
+    with pytest.raises(ParameterError, match=r"parameter 'checkpoint_file' = .*: exists already .*resume: true"):
+        _learner_scenario(tmp_path, *common, "-p", f"checkpoint_file:={old_ck}")
+    assert {f: f.read_text() for f in before} == before
+    assert _learner_scenario(tmp_path, *common, "-p", f"results_file:={tmp_path / 'new.json'}").name == "sm_to_sm"

@@ -91,6 +91,18 @@ def load_scenario_from_params(p: dict):
         raise ParameterError(f"parameter 'scenario' = {p['scenario']!r}: {exc}") from None
 
 
+def _refuse_other_runs_files(p: dict) -> None:
+    """A learner that does not resume never writes over an existing results or checkpoint file:
+    another run's (a reloaded `ros2 param dump` of an orchestrated learner names that run's files)."""
+    if p["resume"]:
+        return
+    for key, what in (("results_file", "results"), ("checkpoint_file", "checkpoint")):
+        if p[key] and os.path.exists(p[key]):
+            raise ParameterError(f"parameter '{key}' = {p[key]!r}: exists already (another run's {what}, never "
+                                 f"overwritten by a learner that does not resume): name a new file ({{time}} and "
+                                 f"{{pid}} are replaced in results_file), or set resume: true to continue that run")
+
+
 def _write_json(path: str, data: dict) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -107,6 +119,7 @@ class LearnerNode(Node):
         check_parameters(self)
         # {role}, {time}, {pid}, {node}: one params file, a results file per run and user
         p["results_file"] = expand_path(p["results_file"], node=self.get_fully_qualified_name(), role=p["role"])
+        _refuse_other_runs_files(p)
         self.p = p
         self.role = p["role"]
         self.sc = load_scenario_from_params(p)

@@ -37,7 +37,8 @@ PARAMETERS = [
     Param("evaluate", True, "bool", "evaluate the deterministic policy on the scenario's evaluation starts "
           "before every update and after the last (the learning curve)"),
     Param("results_file", "", "str", "write the history as JSON here at the end (empty: do not); {role}, "
-          "{time}, {pid} and {node} are replaced, so one params file gives each run its own file"),
+          "{time}, {pid} and {node} are replaced, so one params file gives each run its own file; an existing file "
+          "is refused unless resume is true"),
     Param("step_timeout", 10.0, "float", "seconds to wait for a simulator's answer",
           lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
     Param("connect_timeout", 60.0, "float", "seconds to wait for a simulator to appear in the graph",
@@ -55,7 +56,8 @@ PARAMETERS = [
           "just `source_simulator`"),
     Param("max_retries", 3, "int", "rollouts in a row a lost simulator may cost before the learner fails",
           lambda v: None if v >= 0 else "must be >= 0"),
-    Param("checkpoint_file", "", "str", "write a checkpoint here after every iteration (empty: do not)"),
+    Param("checkpoint_file", "", "str", "write a checkpoint here after every iteration (empty: do not); an "
+          "existing file is refused unless resume is true (it holds another run)"),
     Param("resume", False, "bool", "continue from checkpoint_file (if it exists)"),
     Param("publish_rollouts", True, "bool", "publish every iteration's rollouts on `rollouts`"),
     Param("rollouts_subscribers", 0, "int", "before starting, wait (up to connect_timeout) until this many "
