@@ -74,6 +74,32 @@ BAD_INPUT = [
      "test_bad_input.py::test_nodes_that_get_bad_input_over_a_topic_stay_up"),
     ("a corrupt bag (truncated, garbage, bad metadata.yaml)", "`<bag>: corrupt or unreadable bag: ...` (BagError); "
      "`maxdt align` exits 2", "test_bags.py::test_corrupt_bag"),
+    # issue 19: every node, every input (the command line)
+    ('a node started with no namespace (`ros2 run maxdt_ros simulator`, `-r __ns:=/`), any executable',
+     'runs until Ctrl-C and exits 0, or refuses in one line with exit 2 (the learner without a `scenario`); '
+     'its JSON status is the private `~/status` (`/simulator/status`), so `/diagnostics` stays '
+     'diagnostic_msgs/DiagnosticArray only; never a traceback',
+     'test_root_namespace.py::test_every_executable_in_the_root_namespace'),
+    ("a misspelt parameter name for any node (`-p sytem:=quadrotor`; the recorder's `outptu`, `exlcude`), or "
+     '`use_sim_time: true`',
+     "one line before the node says anything else: `parameter 'outptu': recorder has no such parameter; did "
+     "you mean 'output'?`, exit 2 (every node goes through one runner, the recorder included)",
+     'test_root_namespace.py::test_every_executable_in_the_root_namespace, '
+     'test_recorder.py::test_bad_parameters_are_named'),
+    ("a YAML mapping as a `-p` value (`-p overrides:='{transfer: {m: 5}}'`)",
+     'one line with the fix: `a string holding YAML needs inner quotes: -p \'overrides:="{transfer: {m: '
+     '5}}"\'`, exit 2 (a mapping in a params file works: `overrides: {transfer: {m: 5}}`)',
+     'test_node_cli.py::test_a_mapping_given_with_p_is_one_clear_line, '
+     'test_node_cli.py::test_overrides_as_the_help_types_them_and_as_a_mapping'),
+    ('a learner whose simulator is missing (or in another namespace)',
+     "a WARN every 10 s naming what is missing (`waiting for simulator '/target_sim' ...: missing reset "
+     'service, ...`), then `SimulatorTimeout: ... not found in the graph within 60 s` (connect_timeout), exit '
+     '1, no traceback',
+     'test_node_cli.py::test_a_learner_without_its_simulator_warns_every_10_s_then_fails'),
+    ('a results or checkpoint file of another run without `resume` (a reloaded `ros2 param dump`)',
+     "refused: `parameter 'results_file' = '...': exists already (another run's results, never overwritten by "
+     'a learner that does not resume)`, exit 2',
+     'test_node_cli.py::test_a_reloaded_learner_dump_does_not_reuse_the_old_runs_files'),
     ("a checkpoint of another run (`resume: true`)", "the learner refuses it: `the checkpoint has seed = 0, this "
      "learner 1 (another run's checkpoint?)`, exit 2",
      "test_bad_input.py::test_a_checkpoint_of_another_run_is_refused"),
