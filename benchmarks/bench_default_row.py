@@ -31,12 +31,14 @@ from maxdt_ros.experiments import suite  # noqa: E402
 
 #: candidate line 8s of the default row (overrides of the scenario's ``default:``)
 CANDIDATES = {
-    "track_random": {"init_start": "random", "init_method": "track", "candidates": []},
-    "mapped": {"init_start": "mapped", "init_method": "none", "candidates": []},
-    "mapped_source": {"init_start": "mapped", "init_method": "none", "candidates": ["source"]},
-    "mapped_source_zero": {"init_start": "mapped", "init_method": "none", "candidates": ["source", "zero"]},
-    "fit": {"init_start": "mapped", "init_method": "fit", "candidates": []},
-    "fit_source": {"init_start": "mapped", "init_method": "fit", "candidates": ["source"]},
+    "track_random": {"init_start": "random", "init_method": "track", "candidates": [], "trace_policy": "random"},
+    "mapped": {"init_start": "mapped", "init_method": "none", "candidates": [], "trace_policy": "zero"},
+    "mapped_source": {"init_start": "mapped", "init_method": "none", "candidates": ["source"], "trace_policy": "zero"},
+    "mapped_source_random_traces": {"init_start": "mapped", "init_method": "none", "candidates": ["source"],
+                                    "trace_policy": "random"},
+    "mapped_source_zero": {"init_start": "mapped", "init_method": "none", "candidates": ["source", "zero"],
+                           "trace_policy": "zero"},
+    "fit_source": {"init_start": "mapped", "init_method": "fit", "candidates": ["source"], "trace_policy": "zero"},
 }
 
 #: dev task variants: other targets of the same scenarios (never reported, never in config/experiments)
@@ -107,7 +109,7 @@ def main() -> None:
                                            "cp_to_cp_remapped,qr_to_qr_remapped")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="dev task variants ('' for none)")
     ap.add_argument("--seeds", default="1000-1004")
-    ap.add_argument("--candidates", default="mapped,mapped_source,fit")
+    ap.add_argument("--candidates", default="mapped,mapped_source,mapped_source_random_traces,fit_source")
     args = ap.parse_args()
     seeds, cands = _seeds(args.seeds), [c for c in args.candidates.split(",") if c]
     unknown = [c for c in cands if c not in CANDIDATES]

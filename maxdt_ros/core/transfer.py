@@ -49,6 +49,7 @@ __all__ = [
     "mapped_policy",
     "start_policy",
     "initial_target_policy",
+    "trace_policy",
 ]
 
 #: where line 8 starts (``TransferConfig.init_start``) and how it gets θ_T⁽⁰⁾ (``init_method``)
@@ -125,6 +126,11 @@ class TransferConfig:
         where the tasks' dims differ).
     fit_ridge : float
         Relative ridge of ``fit`` (:func:`~maxdt_ros.core.handover.fit_policy`).
+    trace_policy : {"random", "zero"}
+        The policy that draws the n_T target alignment traces (line 1): the seed's random θ (the
+        paper's) or θ = 0, so that only the exploration noise σ excites the target: traces that
+        do not depend on the units the target's sensors report in (a random gain per degree or
+        per centimetre saturates the actuator where the same gain per radian or metre does not).
     improve : PGConfig
         Policy gradient on the target reward (lines 9-11); ``improve.rollouts`` is z_T.
     sigma : float
@@ -162,8 +168,11 @@ class TransferConfig:
     init_method: str = "track"
     candidates: tuple[str, ...] = ()
     fit_ridge: float = 1e-6
+    trace_policy: str = "random"
 
     def __post_init__(self) -> None:
+        if self.trace_policy not in ("random", "zero"):
+            raise ValueError(f"trace_policy: expected 'random' or 'zero', got {self.trace_policy!r}")
         if self.init_start not in INIT_STARTS:
             raise ValueError(f"init_start: expected one of {', '.join(INIT_STARTS)}, got {self.init_start!r}")
         if self.init_method not in INIT_METHODS:
@@ -425,6 +434,12 @@ def start_policy(name: str, cfg: TransferConfig, target_system: System, random_p
                      f"map nor a reflection gain")
 
 
+def trace_policy(cfg: TransferConfig, target_system: System,
+                 random_policy: LinearGaussianPolicy) -> LinearGaussianPolicy:
+    """The policy of the target alignment traces (``cfg.trace_policy``): the random θ or θ = 0."""
+    return random_policy if cfg.trace_policy == "random" else start_policy("zero", cfg, target_system, random_policy)
+
+
 def initial_policy(cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy,
                    **kw) -> LinearGaussianPolicy:
     """Where line 8 starts (``cfg.init_start``); ``kw``: see :func:`start_policy`."""
@@ -530,7 +545,8 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
             source_states = sample_traces(source_env, source_policy, cfg.n_source, rngs["source_traces"],
                                           cfg.source_trace_horizon)
         if target_states is None:
-            target_states = sample_traces(target_env, random_policy, cfg.n_target, rngs["target_traces"],
+            target_states = sample_traces(target_env, trace_policy(cfg, tsys, random_policy), cfg.n_target,
+                                          rngs["target_traces"],
                                           cfg.target_trace_horizon)
             traces_spent = cfg.n_target
         timings["traces"] = time.perf_counter() - t0

@@ -44,9 +44,9 @@ DEFAULT_ROW = "transfer"
 #: the paper's configuration: UMA + line 8's tracking PG (the row of the ``uma`` aligner)
 PAPER_ROW = "paper"
 #: line 8 of the default row, unless a scenario's ``default:`` says otherwise
-DEFAULT_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": ["source"]}
+DEFAULT_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": ["source"], "trace_policy": "zero"}
 #: zero-shot hand-over (the mapped rows): π*_S through χ_S and the action map, no line-8 PG
-MAPPED_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": []}
+MAPPED_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": [], "trace_policy": "zero"}
 #: every row of a table, in order, for a scenario whose only aligner is the default ``uma``
 ROWS = BASELINE_ROWS + (DEFAULT_ROW, "mapped_uma", PAPER_ROW) + REFERENCE_ROWS
 #: rows whose θ_T⁽⁰⁾ comes from a mapping (compared with the control)

@@ -16,7 +16,7 @@ from ...core.mapping import procrustes_text
 from ...core.pg import PGResult, evaluate
 from ...core.policy import LinearGaussianPolicy
 from ...core.source_policy import train_source_policy
-from ...core.transfer import initial_target_policy, rng_streams, sample_traces
+from ...core.transfer import initial_target_policy, rng_streams, sample_traces, trace_policy
 from .. import qos
 from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg
 from ..waitset import ManualCallbackGroup
@@ -163,7 +163,8 @@ class TargetRole(Role):
         tgt = None
         if self.p["alignment_traces"]:
             node._set_phase("traces")
-            tgt = sample_traces(tenv, random_policy, cfg.n_target, rngs["target_traces"], cfg.target_trace_horizon)
+            tgt = sample_traces(tenv, trace_policy(cfg, tsys, random_policy), cfg.n_target, rngs["target_traces"],
+                                cfg.target_trace_horizon)
             node._publish_traces(tgt, tsys, "target", "target_random")
             self.results["traces"] = {"n": tgt.n, "horizon": tgt.horizon, "states_sum": float(tgt.states.sum())}
         self.results["row"] = self.p["row"]
