@@ -59,7 +59,7 @@ from ...core.systems import make_system, system_names
 from .. import qos
 from ..params import ParameterError, check_parameters, declare_and_read, help_text
 from ..waitset import ManualCallbackGroup, Waiter
-from . import BackgroundSpin, run_node
+from . import BackgroundSpin, run_node, status_publisher
 from .controller_params import CONTROL_VALUES, EXTRA_HELP, NODE_NAME, PARAMETERS, SUMMARY
 
 #: the state subscription: best effort matches every publisher; a short queue (only the newest counts)
@@ -200,7 +200,7 @@ class ControllerNode(Node):
         self._state_sub = self.create_subscription(_msg_class(p["state_type"]), p["state_topic"], lambda m: None,
                                                    STATE_QOS, callback_group=hot)
         self._cmd_pub = self.create_publisher(Float64MultiArray, p["command_topic"], qos.FREERUN_COMMAND)
-        self._status_pub = self.create_publisher(String, "~/status", qos.LATCHED)
+        self._status_pub = status_publisher(self)  # ~/status (STATUS_TOPIC): never /diagnostics
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._diag_lock = threading.Lock()
         self._cmd = Float64MultiArray()
