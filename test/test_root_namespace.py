@@ -51,6 +51,8 @@ def ros_args(**params) -> list[str]:
 #: (label, executable, arguments) of what runs until SIGINT
 RUNNING = [(f"simulator_{s}_{m}", "simulator", ros_args(system=s, mode=m) if (s, m) != ("cart_pole", "lockstep")
             else []) for s in system_names() for m in MODES] + [
+    ("simulator_ns_slash", "simulator", ["--ros-args", "-r", "__ns:=/"]),
+    ("simulator_renamed", "simulator", ["--ros-args", "-r", "__node:=sim2"]),
     ("alignment", "alignment", []),
     ("learner", "learner", ros_args(scenario="sm_to_sm", quick="true", connect_timeout=600)),  # waits for /target_sim
     ("recorder", "recorder", []),
@@ -70,6 +72,22 @@ REFUSING = [(f"simulator_{s}_{m}_misspelt", "simulator", ros_args(system=s, mode
     ("controller_no_arguments", "controller", [], "controller: error: parameter 'system': unset"),
     ("controller_misspelt", "controller", ros_args(polcy_file="p.json"), "did you mean 'policy_file'?"),
 ]
+
+
+def test_every_node_main_goes_through_run_node():
+    """One parameter path for every node (item 3): each node module's main() calls run_node (the
+    orchestrator is a command, not a node)."""
+    for exe, target in ros_executables().items():
+        if exe == "orchestrator":
+            continue
+        module, func = target.split(":")
+        path = REPO.joinpath(*module.split(".")).with_suffix(".py")
+        if not path.is_file():
+            path = REPO.joinpath(*module.split("."), "__init__.py")
+        tree = ast.parse(path.read_text())
+        main = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == func)
+        calls = {getattr(c.func, "id", getattr(c.func, "attr", "")) for c in ast.walk(main) if isinstance(c, ast.Call)}
+        assert "run_node" in calls, f"{exe}: {module}.{func} does not call run_node"
 
 
 def test_every_ros_executable_is_covered():
@@ -98,17 +116,18 @@ def test_every_executable_in_the_root_namespace(graph, tmp_path):
     assert "Traceback" not in listing_typo.log_text()
 
     # all of them up together, in the root namespace
-    want = {"simulator": 2 * len(system_names()), "alignment": 1, "learner": 1, "recorder": 1, "controller": 1}
+    want = {"simulator": 2 * len(system_names()) + 1, "sim2": 1, "alignment": 1, "learner": 1, "recorder": 1,
+            "controller": 1}
 
     def up():
         names = [n for n, ns in g.node.get_node_names_and_namespaces() if ns == "/"]
         return all(names.count(n) == k for n, k in want.items())
 
-    statuses = [f"/{node}/status" for node in ("simulator", "alignment", "learner", "controller")]  # private
+    statuses = [f"/{node}/status" for node in ("simulator", "sim2", "alignment", "learner", "controller")]  # private
 
     def published():
-        return g.node.count_publishers("/diagnostics") >= want["simulator"] + want["controller"] and all(
-            g.node.count_publishers(t) for t in statuses)
+        arrays = want["simulator"] + want["sim2"] + want["controller"]
+        return g.node.count_publishers("/diagnostics") >= arrays and all(g.node.count_publishers(t) for t in statuses)
 
     g.wait_until(up, 120, f"every node in the root namespace ({want})", procs=list(running.values()))
     g.wait_until(published, 60, f"every simulator's /diagnostics and {', '.join(statuses)}",
