@@ -8,11 +8,16 @@ Roles (parameter ``role``):
     (latched), samples the n_S optimal source traces (stream ``source_traces``) and publishes them
     on ``trajectories``.
 ``target``
-    Algorithm 1: draws the random target policy (``random_init``), samples n_T random target traces
-    (``target_traces``) and publishes them on ``trajectories``; waits for χ_S on
-    ``mapping_topic`` and for π*_S on ``source_policy_topic``; runs lines 3-8
-    (:func:`~maxdt_ros.core.transfer.initialise_target`, driving the source simulator for the
-    reflections) and lines 9-11 (policy gradient on the target reward).
+    Algorithm 1 as the row ``row`` configures it (:mod:`maxdt_ros.ros.rows`: the suite's
+    ``row_config``; empty: the scenario's transfer block): draws the random target policy
+    (``random_init``), samples n_T random target traces (``target_traces``; not where χ_S is
+    given: ``alignment_traces: false``) and publishes them on ``trajectories``; waits for χ_S on
+    ``mapping_topic`` (or loads ``mapping_file``) and for π*_S on ``source_policy_topic``; runs
+    lines 3-8 (:func:`~maxdt_ros.core.transfer.initial_target_policy`: the row's start, method
+    (track, fit, fit_track, none) and candidates, the alignment traces for ``fit``'s target model,
+    the source simulator for the reflections only where they are needed) and lines 9-11 (policy
+    gradient on the target reward). The results file has the target episodes by phase
+    (``episodes``) and the selection.
 ``baseline``
     Policy gradient on the target from the random (or zero) initial policy, same budget.
 
