@@ -32,9 +32,11 @@ continue from their checkpoints, ending with the numbers of an uninterrupted run
 
 Exit codes: 0 success, 1 a node failed or timed out, 2 a bad config, 130 interrupted.
 
-The nodes (namespaces by default): simulators ``/source_sim``, ``/target_sim``, ``/baseline_sim``;
-learners ``/source``, ``/target``, ``/baseline``; the alignment node ``/alignment`` (χ_S on
-``/alignment/chi_s``).
+The nodes (namespaces by default): simulators ``/source_sim``, ``/target_sim``, ``/baseline_sim``
+(and ``/control_sim`` with ``control: true``); learners ``/source``, ``/target``, ``/baseline``
+(and ``/control``); the alignment node ``/alignment`` (χ_S on ``/alignment/chi_s``). The target
+learner runs the experiment's ``row`` of the suite's table (:mod:`maxdt_ros.ros.rows`), the
+control learner the control row; ``curves.png`` plots each row's J against its target episodes.
 
 The package: :mod:`.experiment` (the experiment file: dataclasses, validation, loading),
 :mod:`.plan` (the nodes, their namespaces and parameter files), :mod:`.processes` (domain,
