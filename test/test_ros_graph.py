@@ -328,6 +328,41 @@ def test_graph_rows_equal_the_in_process_rows(graph, tmp_path, case):
         assert all(e["simulator"] != "/source_sim" for e in [{"simulator": k} for k in c["envs"]])
 
 
+def test_graph_rows_are_checked_and_planned(tmp_path):
+    """``row:`` names a row a graph can run (else a ConfigError naming the graph rows); a row with
+    a given χ_S sets ``mapping`` (a contradicting one is an error) and the target learner then
+    spends no alignment traces; ``control: true`` plans the control learner with χ_S = 0 given."""
+    from maxdt_ros.core.config import ConfigError
+    from maxdt_ros.ros.orchestrator.plan import plan_nodes
+
+    def load(**kw):
+        f = tmp_path / "x.yaml"
+        f.write_text(yaml.safe_dump({"name": "x", "scenario": "sm_to_sm", "quick": True, **kw}))
+        return load_graph_experiment(str(f))
+
+    for row, text in (("ideal", "has no graph path"), ("budget_matched", "has no graph path"),
+                      ("nonsense", "unknown row")):
+        with pytest.raises(ConfigError, match=text) as info:
+            load(row=row)
+        assert "transfer" in str(info.value) and "mapped_dynamics" in str(info.value)
+    with pytest.raises(ConfigError, match="contradicts"):
+        load(row="source_as_is", mapping="oracle")
+    with pytest.raises(ConfigError, match="twice"):
+        load(row="control", control=True)
+    exp, sc, _ = load(row="source_as_is", control=True)
+    assert exp.mapping == "control"
+    plan = {n.key: n for n in plan_nodes(exp, sc, tmp_path)}
+    t, c = plan["target_learner"].parameters, plan["control_learner"].parameters
+    assert (t["row"], t["alignment_traces"]) == ("source_as_is", False)
+    assert (c["row"], c["alignment_traces"], c["role"]) == ("control", False, "target")
+    assert c["mapping_file"].endswith("mapping-control.npz") and c["simulator"] == "/control_sim"
+    assert c["results_file"].endswith("learners/control.json") and "control_sim" in plan
+    exp, sc, _ = load(row="paper")
+    plan = {n.key: n for n in plan_nodes(exp, sc, tmp_path)}
+    assert plan["alignment"].parameters["aligner"] == "uma" and plan["target_learner"].parameters["alignment_traces"]
+    assert "control_learner" not in plan
+
+
 def test_sigint_to_the_orchestrator_leaves_no_child(graph, tmp_path):
     """Started with SIGINT inherited as ignored (what a non-interactive shell's ``&`` does, and the
     cause of the once-intermittent failure of this test), the orchestrator still stops on the first
