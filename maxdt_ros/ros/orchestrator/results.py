@@ -142,8 +142,11 @@ class RunResults:
         if t is not None and t.get("episodes_to_2x") is not None:
             for other in ("baseline", "control"):
                 if other in rows:
-                    # episodes to 2·J*: the other row minus the transfer (> 0: the transfer saves them)
-                    summary[f"episodes_saved_vs_{other}"] = rows[other]["episodes_to_2x"] - t["episodes_to_2x"]
+                    # episodes to 2·J*: the other row minus the transfer (> 0: the transfer saves them);
+                    # "at_least" where the other row never reached 2·J* (censored at its budget)
+                    summary[f"episodes_saved_vs_{other}"] = {
+                        "episodes": rows[other]["episodes_to_2x"] - t["episodes_to_2x"],
+                        "at_least": not rows[other]["reached_2x"], "transfer_reached": t["reached_2x"]}
         tgt = learners.get("target", {})
         if "mapping" in tgt:
             # None where the aligner has no embedding (dynamics, gw, anchored): valid JSON, not NaN
