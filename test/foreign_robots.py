@@ -129,9 +129,9 @@ class Robot(Node):
         self.started = not self.wait_for_command
         self._new_episode()
         if kind == "cart_pole":
-            self.pub = self.create_publisher(JointState, "joint_states", 10)
+            self.pub = self.create_publisher(JointState, "joint_states", 100)
         else:
-            self.pub = self.create_publisher(Imu, "imu", 10)
+            self.pub = self.create_publisher(Imu, "imu", 100)
         # the last 100 episodes reach a late subscriber too (transient local)
         self.ep_pub = self.create_publisher(String, "episodes", EPISODES_QOS)
         self.create_subscription(Float64MultiArray, "command", self._on_command, 10)
@@ -203,7 +203,10 @@ class Robot(Node):
 
 
 class Exciter(Node):
-    """Random commands, each held for ``hold`` wall seconds: N(0, sigma) per action."""
+    """Random commands N(0, sigma) per action: a new one every ``hold_steps`` messages of the
+    robot's ``state_topic`` (``state_type`` joint_state or imu), sent right after the state (so it
+    acts on the robot's next step, whatever the load), or, without a state topic, every ``hold``
+    wall seconds."""
 
     def __init__(self) -> None:
         super().__init__("exciter")
@@ -211,8 +214,20 @@ class Exciter(Node):
         self.k = int(d("k", 1).value)
         self.sigma = float(d("sigma", 1.0).value)
         self.rng = random.Random(int(d("seed", 0).value))
-        self.pub = self.create_publisher(Float64MultiArray, str(d("topic", "command").value), 10)
-        self.create_timer(float(d("hold", 0.05).value), self._tick)
+        self.pub = self.create_publisher(Float64MultiArray, str(d("topic", "command").value), 100)
+        state_topic = str(d("state_topic", "").value)
+        self.hold_steps = int(d("hold_steps", 5).value)
+        kind = str(d("state_type", "joint_state").value)
+        self.count = 0
+        if state_topic:
+            self.create_subscription(JointState if kind == "joint_state" else Imu, state_topic, self._on_state, 10)
+        else:
+            self.create_timer(float(d("hold", 0.05).value), self._tick)
+
+    def _on_state(self, msg) -> None:
+        if self.count % self.hold_steps == 0:
+            self._tick()
+        self.count += 1
 
     def _tick(self) -> None:
         self.pub.publish(Float64MultiArray(data=[self.rng.gauss(0.0, self.sigma) for _ in range(self.k)]))

@@ -21,6 +21,28 @@ than the wall: a simulator's sim time), the receive time where a stamp is zero. 
 no stamp: the action of the step from state i to state i+1 is the last command the bag received
 before state i+1 (what the robot held while it integrated that step).
 
+**Command delay.** A robot may apply a command one or more of its periods after it arrives (its
+control loop runs before it reads its command topic; a busy executor): then the command held
+over step i -> i+1 is the one received before state i+1-d. ``command_delay`` gives d in state
+periods (negative: the bag received the commands d periods late, e.g. a recorder that took the
+robot's state first); unset, d in -``max_delay``..``max_delay`` is estimated as the one whose linear model
+``ds/dt ≈ F s + G a + b`` fits the uncut steps near the goal best. (Checked against the test
+attitude robot's own physics on a bag recorded at load 14: d = 0 reproduced 1,432 of 1,649 steps
+exactly, d = 1 192, d = 2 25; the estimate was 0.)
+
+**Command changes.** Whether a command that arrived within a fraction of a period of a state
+acted on the step before or after it is a race the bag cannot settle (measured on the test's
+attitude robot at load 14: 11 % of all steps, about half the steps at a change, had the command
+of the neighbouring step). With ``resolve_switches`` (default) each change is placed on the step,
+of the bag's and its two neighbours, where a linear model fitted on the certain steps (away from
+any change) predicts the robot best.
+
+**Efforts.** A robot whose JointState reports the applied effort (``effort_joints``: the joints
+whose effort is the action, e.g. ``['cart']``) gives exact actions: the effort in state i+1 is the
+action of step i -> i+1, and no command timing is needed (measured on the test cart-pole robot at
+load 16: 12 % of its steps had a command the command topic's timing could not place within two
+steps: the recorder received it late).
+
 **Resampling.** Each segment (see below) is put on a grid of the task's ``dt`` from its first
 state: states linearly interpolated (angles unwrapped first), actions the time average of the
 held command over each grid step (exact for a piecewise-constant command, whatever the rates).
@@ -28,7 +50,8 @@ held command over each grid step (exact for a piecewise-constant command, whatev
 **Cuts.** A trace never spans a *gap* (no state for more than ``gap_factor`` times the median
 state period), a *reset* (the robot's clock going back, or a position jump that its velocities
 do not explain: more than ``reset_tolerance`` start half-widths of the task between two
-messages), a stretch before the first command, or the ends of the *excitation segment*
+messages), a stretch before the first command, a *frozen* stretch (the same state twice: a robot
+that is not running), or the ends of the *excitation segment*
 (``start_time`` / ``end_time``, seconds of robot time from the first state). Each segment is cut
 into non-overlapping traces of ``horizon`` steps; what is left over at a segment's end is dropped.
 
@@ -256,15 +279,42 @@ def _topics(p: Path) -> dict[str, str]:
         reader.close()
 
 
+def _efforts(msg, joints: Sequence[str], where: str) -> np.ndarray:
+    names = list(msg.name)
+    out = []
+    for j in joints:
+        if j not in names:
+            raise StateMapError(f"JointState{where} has no joint {j!r} (effort_joints); its joints: "
+                                f"{', '.join(names) or 'none'}")
+        i = names.index(j)
+        if i >= len(msg.effort):
+            raise StateMapError(f"JointState{where}: effort has {len(msg.effort)} values for {len(names)} joints; "
+                                f"joint {j!r} has no effort")
+        out.append(msg.effort[i])
+    return np.asarray(out, dtype=np.float64)
+
+
 def read_robot_series(bag, state_topic: str, command_topic: str, state_map_args: dict, state_names: Sequence[str],
-                      k: int) -> RobotSeries:
+                      k: int, effort_joints: Sequence[str] | None = None) -> RobotSeries:
     """The states (with their robot times) and the commands of a bag, the command of each step
-    attached (see the module docstring); BagError naming the topic, joint or field."""
+    attached (see the module docstring); BagError naming the topic, joint or field.
+
+    ``effort_joints`` (JointState only): the action of step i -> i+1 is the ``effort`` of these
+    joints in state i+1 (what the robot reports it applied over that step, e.g. a
+    joint_state_broadcaster's effort), exact whatever the topics' timing; the command topic is
+    then not needed."""
     p = Path(bag)
     topics = _topics(p)
     listing = ", ".join(f"{t} ({ty})" for t, ty in sorted(topics.items())) or "none"
     if state_topic not in topics:
         raise BagError(f"{p}: no state topic {state_topic} in the bag (topics: {listing})")
+    if effort_joints:
+        if topics[state_topic] != JOINT_STATE_TYPE:
+            raise BagError(f"{p}: effort_joints needs a {JOINT_STATE_TYPE} state topic; {state_topic} is "
+                           f"{topics[state_topic]}")
+        if len(effort_joints) != k:
+            raise BagError(f"effort_joints names {len(effort_joints)} joints, the task takes k = {k} actions")
+        return _series_from_efforts(p, state_topic, state_map_args, state_names, list(effort_joints))
     if command_topic not in topics:
         raise BagError(f"{p}: no command topic {command_topic} in the bag (topics: {listing}); the aligner needs "
                        f"the actions: record the robot's command topic too")
@@ -311,6 +361,27 @@ def read_robot_series(bag, state_topic: str, command_topic: str, state_map_args:
     return RobotSeries(t=t - t[0], states=S, actions=A, commands=len(cmds), path=str(p))
 
 
+def _series_from_efforts(p: Path, state_topic: str, state_map_args: dict, state_names, joints) -> RobotSeries:
+    try:
+        smap = StateMap.for_task("joint_state", state_names, topic=state_topic, **state_map_args)
+    except StateMapError as exc:
+        raise BagError(f"{p}: {exc}") from None
+    t_state, states, efforts = [], [], []
+    for _, _, ts, msg in iter_messages(p, [state_topic]):
+        try:
+            states.append(smap(msg))
+            efforts.append(_efforts(msg, joints, f" on {state_topic}"))
+        except StateMapError as exc:
+            raise BagError(f"{p}: state message {len(states)}: {exc}") from None
+        stamp = stamp_seconds(msg)
+        t_state.append(stamp if stamp is not None else ts * 1e-9)
+    if not states:
+        raise BagError(f"{p}: the state topic {state_topic} holds no messages")
+    t = np.asarray(t_state, dtype=np.float64)
+    return RobotSeries(t=t - t[0], states=np.asarray(states), actions=np.asarray(efforts)[1:], commands=0,
+                       path=str(p))
+
+
 class RobotTraces(NamedTuple):
     """Traces cut from a robot's bag, on the task's time step. Unpacks as ``states, actions, *rest``."""
 
@@ -325,6 +396,9 @@ class RobotTraces(NamedTuple):
     commands: int
     path: str
     state_map: str
+    command_delay: int  # state periods between a command in the bag and the step it acted on (estimated unless given)
+    delay_residuals: dict  # delay -> fit residual (when estimated)
+    switches: tuple  # (command changes seen, changes moved by one step to where the dynamics put them)
 
     @property
     def n(self) -> int:
@@ -336,7 +410,7 @@ def _segments(series: RobotSeries, names: Sequence[str], angles: Sequence[int], 
     """Index ranges [a, b] (inclusive) of uncut stretches, and the count of each cut reason."""
     t, S, A = series.t, series.states, series.actions
     n = len(t)
-    cuts = {"gap": 0, "reset": 0, "no_command": 0, "non_finite": 0}
+    cuts = {"gap": 0, "reset": 0, "no_command": 0, "non_finite": 0, "frozen": 0}
     if n < 2:
         return [], cuts, float("nan")
     dts = np.diff(t)
@@ -359,8 +433,9 @@ def _segments(series: RobotSeries, names: Sequence[str], angles: Sequence[int], 
     finite = np.isfinite(S).all(axis=1)
     nonfin = ~(finite[:-1] & finite[1:]) | ~np.isfinite(np.nan_to_num(A, nan=0.0)).all(axis=1)
     window = (t[:-1] < start_time) | ((t[1:] > end_time) if end_time is not None else False)
+    frozen = np.all(S[1:] == S[:-1], axis=1)  # a robot that is not running publishes the same state
     for name, mask in (("gap", gap & ~back), ("reset", back | (jump & ~gap)), ("no_command", nocmd),
-                       ("non_finite", nonfin)):
+                       ("non_finite", nonfin), ("frozen", frozen)):
         # count stretches, not steps
         cuts[name] = int(np.sum(mask & ~np.concatenate([[False], mask[:-1]])))
         bad |= mask
@@ -397,10 +472,119 @@ def _resample(t: np.ndarray, S: np.ndarray, A: np.ndarray, dt: float, angles: Se
     return states, actions
 
 
+def _delay_residual(series: RobotSeries, segs, system, delay: int) -> tuple[float, int]:
+    """How well ``ds/dt ≈ F s + G a + b`` fits the steps near the goal (within 3 start half-widths)
+    when the robot applies each command ``delay`` state periods late: the residual's RMS per
+    coordinate over the coordinate's spread, summed; and the samples used."""
+    t, S, A = series.t, series.states, series.actions
+    half = np.maximum(np.asarray(system.start_spread, float), 1e-9)
+    goal = np.asarray(getattr(system, "goal", np.zeros(S.shape[1])), float)
+    rows = []
+    for a, b in segs:
+        for i in range(max(a, a + delay), min(b, b + delay) if delay < 0 else b):
+            rows.append(i)
+    if not rows:
+        return float("inf"), 0
+    i = np.asarray(rows)
+    near = np.max(np.abs(S[i] - goal) / half, axis=1) <= 3.0
+    i = i[near]
+    act = A[i - delay]
+    ok = np.isfinite(act).all(axis=1)
+    i, act = i[ok], act[ok]
+    m, k = S.shape[1], A.shape[1]
+    if i.size < 4 * (m + k + 1):
+        return float("inf"), int(i.size)
+    y = (S[i + 1] - S[i]) / (t[i + 1] - t[i])[:, None]
+    X = np.hstack([S[i], act, np.ones((i.size, 1))])
+    W, *_ = np.linalg.lstsq(X, y, rcond=None)
+    r = y - X @ W
+    return float(np.sum(np.sqrt((r ** 2).mean(axis=0)) / np.maximum(y.std(axis=0), 1e-12))), int(i.size)
+
+
+def _resolve_switches(series: RobotSeries, segs, system) -> tuple[RobotSeries, int, int]:
+    """Each command change placed on the step where the robot's own dynamics say it happened.
+
+    The bag's order of a command and a state received within a fraction of a period is a race
+    (the robot may have integrated one more step with the old command, or the recorder may have
+    taken the state first), so a change the bag puts at step c may have acted at c - 1 or c + 1.
+    A linear model ``ds/dt ≈ F s + G a + b`` fitted on the steps away from any change (their
+    command is certain) decides, per change, which of the three placements predicts the three
+    steps around it best. Returns (series, changes seen, changes moved); without enough certain
+    steps near the goal the series is returned as it is."""
+    t, S, A = series.t, series.states, series.actions
+    m, k = S.shape[1], A.shape[1]
+    limit = getattr(system, "action_limit", None)
+    Ac = A if limit is None else np.clip(A, -np.asarray(limit, float), np.asarray(limit, float))  # as applied
+    inside = np.zeros(len(A), dtype=bool)
+    for a, b in segs:
+        inside[a:b] = True
+    fin = np.isfinite(A).all(axis=1)
+    same_prev = np.zeros(len(A), dtype=bool)
+    same_prev[1:] = fin[1:] & fin[:-1] & np.all(A[1:] == A[:-1], axis=1)
+    same_next = np.zeros(len(A), dtype=bool)
+    same_next[:-1] = same_prev[1:]
+    certain = inside & same_prev & same_next
+    half = np.maximum(np.asarray(system.start_spread, float), 1e-9)
+    goal = np.asarray(getattr(system, "goal", np.zeros(m)), float)
+    near = np.max(np.abs(S[:-1] - goal) / half, axis=1) <= 3.0
+    i = np.flatnonzero(certain & near)
+    if i.size < 10 * (m + k + 1):
+        i = np.flatnonzero(certain)
+    if i.size < 4 * (m + k + 1):
+        return series, 0, 0
+    dts = np.diff(t)
+    y = (S[i + 1] - S[i]) / dts[i][:, None]
+    X = np.hstack([S[i], Ac[i], np.ones((i.size, 1))])
+    W, *_ = np.linalg.lstsq(X, y, rcond=None)
+    scale = np.maximum(np.sqrt(((y - X @ W) ** 2).mean(axis=0)), 1e-12)
+
+    def residual(j: int, a: np.ndarray) -> float:
+        r = ((S[j + 1] - S[j]) / dts[j] - np.concatenate([S[j], a, [1.0]]) @ W) / scale
+        return float(r @ r)
+
+    A = A.copy()
+    changes = np.flatnonzero(inside[1:] & inside[:-1] & fin[1:] & fin[:-1] & ~same_prev[1:]) + 1
+    moved = 0
+    for c in changes:
+        # the old command must hold over c-2, c-1 and the new one over c, c+1 (a change every >= 3 steps)
+        if c < 2 or c + 2 > len(A) or not (inside[c - 2] and inside[c + 1]) or \
+                not (np.all(A[c - 2] == A[c - 1]) and np.all(A[c + 1] == A[c])):
+            continue
+        old, new = A[c - 1].copy(), A[c].copy()
+        old_c, new_c = Ac[c - 1], Ac[c]
+        costs = {}
+        for shift in (-1, 0, 1):
+            start = c + shift
+            costs[shift] = sum(residual(j, new_c if j >= start else old_c) for j in (c - 1, c, c + 1))
+        best = min(costs, key=costs.get)
+        if best == -1:
+            A[c - 1] = new
+            moved += 1
+        elif best == 1:
+            A[c] = old
+            moved += 1
+    return series._replace(actions=A), int(changes.size), moved
+
+
+def _delayed(series: RobotSeries, delay: int) -> RobotSeries:
+    """The series with the action of step i the command received ``delay`` state periods earlier
+    (negative: later, i.e. the bag recorded the commands late)."""
+    if delay == 0:
+        return series
+    A = np.full_like(series.actions, np.nan)
+    if delay > 0:
+        A[delay:] = series.actions[:-delay]
+    else:
+        A[:delay] = series.actions[-delay:]
+    return series._replace(actions=A)
+
+
 def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: Sequence[str] | None = None,
                  state_map: Sequence[str] | None = None, horizon: int = 25, dt: float | None = None,
                  start_time: float = 0.0, end_time: float | None = None, gap_factor: float = 3.0,
-                 reset_tolerance: float = 0.5, min_traces: int = 2, max_traces: int | None = None) -> RobotTraces:
+                 reset_tolerance: float = 0.5, min_traces: int = 2, max_traces: int | None = None,
+                 command_delay: int | None = None, max_delay: int = 3, resolve_switches: bool = True,
+                 effort_joints: Sequence[str] | None = None) -> RobotTraces:
     """Traces of the robot in ``bag`` on the task's time step (``system.dt`` unless ``dt``), ``horizon``
     steps each, cut at gaps, resets and the excitation segment (see the module docstring).
 
@@ -416,9 +600,21 @@ def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: S
         raise ValueError(f"dt must be > 0, got {dt!r}")
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon!r}")
-    series = read_robot_series(bag, state_topic, command_topic, {"joints": joints, "state_map": state_map}, names, k)
+    series = read_robot_series(bag, state_topic, command_topic, {"joints": joints, "state_map": state_map}, names, k,
+                               effort_joints)
+    if effort_joints:  # the robot's own account of each step: no timing to estimate
+        command_delay, resolve_switches = 0, False
     segs, cuts, period = _segments(series, names, angles, np.asarray(system.start_spread, float), gap_factor,
                                    reset_tolerance, start_time, end_time)
+    delays = {}
+    if command_delay is None:  # estimated: the delay whose linear model fits best near the goal
+        delays = {d: _delay_residual(series, segs, system, d)[0] for d in range(-int(max_delay), int(max_delay) + 1)}
+        finite = {d: r for d, r in delays.items() if math.isfinite(r)}
+        command_delay = min(finite, key=finite.get) if finite else 0
+    series = _delayed(series, int(command_delay))
+    switches = (0, 0)
+    if resolve_switches:
+        series, *switches = _resolve_switches(series, segs, system)
     out_s, out_a, used = [], [], 0.0
     for a, b in segs:
         sl = slice(a, b + 1)
@@ -438,15 +634,18 @@ def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: S
     need_samples = 4 * (len(names) + k + 1)
     if n < max(min_traces, 1) or n * horizon < need_samples:
         need = max(min_traces, -(-need_samples // horizon))
+        cmds = f"efforts of {', '.join(effort_joints)}" if effort_joints else f"{series.commands} commands on {command_topic}"
         raise BagError(f"{series.path}: too short to align: {duration:.2f} s of robot time on {state_topic} "
-                       f"({len(series.t)} states, {series.commands} commands on {command_topic}) gave {n} traces of "
+                       f"({len(series.t)} states, {cmds}) gave {n} traces of "
                        f"{horizon} steps of {dt:g} s in {len(segs)} uncut segments (cuts: "
                        f"{', '.join(f'{c} {r}' for r, c in cuts.items() if c) or 'none'}); at least {need} traces "
                        f"({need * horizon * dt:.2f} s of uncut, commanded robot time) are needed")
     rate = 1.0 / period if period and period > 0 else float("nan")
     return RobotTraces(states=np.asarray(out_s), actions=np.asarray(out_a), dt=dt, duration=duration, used=used,
                        segments=len(segs), cuts=cuts, state_rate=rate, commands=series.commands, path=series.path,
-                       state_map=smap)
+                       state_map=smap, command_delay=int(command_delay),
+                       delay_residuals={int(d): (r if math.isfinite(r) else None) for d, r in delays.items()},
+                       switches=tuple(int(x) for x in switches))
 
 
 def _mapped_policy(source_policy, mapping, action_map=None, sigma=None):

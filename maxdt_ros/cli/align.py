@@ -90,8 +90,8 @@ def run_robot(args) -> int:
     transferred policy file (for the controller node)."""
     from ..ros.robot_transfer import transfer_to_robot
 
-    if not (args.target_state_topic and args.target_command_topic):
-        raise ValueError("a robot's bag needs both --target-state-topic and --target-command-topic")
+    if not (args.target_state_topic and (args.target_command_topic or args.effort_joints)):
+        raise ValueError("a robot's bag needs --target-state-topic and --target-command-topic (or --effort-joints)")
     if not args.config and not (args.source_bag and args.target_system):
         raise ValueError("a robot's bag: --config names the scenario (its source task and π*_S, its target task) "
                          "or give --source-bag and --target-system")
@@ -110,7 +110,7 @@ def run_robot(args) -> int:
                             "source_optimal", cfg=cfg, joints=args.joints, state_map=args.state_map, dt=args.target_dt,
                             horizon=args.horizon, start_time=args.start_time, end_time=args.end_time,
                             n_source=args.n_source, n_target=n_target, seed=args.seed, mapping_out=args.out,
-                            policy_out=args.policy_out)
+                            policy_out=args.policy_out, effort_joints=args.effort_joints)
     s = res["summary"]
     print(f"robot {s['target_system']} from {s['bag']}: {s['robot_seconds']:.1f} s of robot time at "
           f"{s['state_rate']:.1f} states/s, {s['traces']} traces of {s['horizon']} steps of {s['dt']:g} s "
@@ -159,6 +159,9 @@ def register(sub) -> None:
                    "order (cart-pole: cart pole)")
     r.add_argument("--state-map", nargs="+", help="instead of --joints: <joint>.position / <joint>.velocity per "
                    "state coordinate (Imu: roll pitch yaw roll_rate pitch_rate yaw_rate p q r)")
+    r.add_argument("--effort-joints", nargs="+", help="JointState: the actions are these joints' effort (what the "
+                   "robot reports it applied), exact whatever the topics' timing; then --target-command-topic is "
+                   "optional")
     r.add_argument("--target-dt", type=float, help="resample onto this step (default: the target task's dt)")
     r.add_argument("--horizon", type=int, help="steps per trace (default: the config's target_trace_horizon, or 25)")
     r.add_argument("--start-time", type=float, default=0.0, help="excitation segment: robot seconds from the "

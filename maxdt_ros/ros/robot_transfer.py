@@ -53,7 +53,7 @@ def transfer_to_robot(bag, *, state_topic: str, command_topic: str, target_syste
                       joints=None, state_map=None, dt: float | None = None, horizon: int | None = None,
                       start_time: float = 0.0, end_time: float | None = None, n_source: int | None = None,
                       n_target: int | None = None, seed: int = 0, mapping_out=None, policy_out=None,
-                      log=print) -> dict:
+                      effort_joints=None, log=print) -> dict:
     """Phase I on a robot's bag and the transferred policy; writes ``mapping_out`` / ``policy_out``
     (each if given) and returns ``{"mapping", "policy", "traces", "summary"}``.
 
@@ -85,13 +85,16 @@ def transfer_to_robot(bag, *, state_topic: str, command_topic: str, target_syste
                                            n_source=n_source, seed=seed, cfg=cfg, log=log)
     h = int(horizon or cfg.target_trace_horizon or 25)
     traces = robot_traces(bag, state_topic, command_topic, target_system, joints=joints, state_map=state_map,
-                          horizon=h, dt=dt, start_time=start_time, end_time=end_time, max_traces=n_target)
+                          horizon=h, dt=dt, start_time=start_time, end_time=end_time, max_traces=n_target,
+                          effort_joints=effort_joints)
     mapping, policy = transfer_from_robot(src, ssys, pi_s, traces, target_system, cfg)
     summary = {"source": src_desc, "source_system": ssys.name, "target_system": target_system.name,
                "bag": str(bag), "state_topic": state_topic, "command_topic": command_topic,
+               "actions": f"effort of {', '.join(effort_joints)}" if effort_joints else f"commands on {command_topic}",
                "robot_seconds": traces.duration, "used_seconds": traces.used, "traces": traces.n, "horizon": h,
                "dt": traces.dt, "state_rate": traces.state_rate, "segments": traces.segments, "cuts": traces.cuts,
-               "state_map": traces.state_map, "aligner": mapping.metadata.get("aligner"),
+               "state_map": traces.state_map, "command_delay": traces.command_delay,
+               "delay_residuals": traces.delay_residuals, "switches": list(traces.switches), "aligner": mapping.metadata.get("aligner"),
                "action_map": mapping.metadata.get("action_map"), "chi_s": mapping.chi_s.tolist(),
                "gain": policy.theta[:-1].T.tolist()}
     if mapping_out:

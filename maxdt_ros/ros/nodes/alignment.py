@@ -200,7 +200,7 @@ class AlignmentNode(Node):
                 self.given = InterStateMapping.load(p["mapping_file"])
             except (OSError, ValueError) as exc:
                 raise ParameterError(f"parameter 'mapping_file' = {p['mapping_file']!r}: {exc}") from None
-        robot = bool(p["target_state_topic"] or p["target_command_topic"])  # a robot's bag: _align_robot_bag
+        robot = bool(p["target_state_topic"] or p["target_command_topic"] or p["effort_joints"])  # _align_robot_bag
         for key in ("source", "target"):
             if p[f"{key}_bag"] and self.given is None and not robot:
                 try:
@@ -247,9 +247,9 @@ class AlignmentNode(Node):
         from ...bags import BagError
         from ..robot_transfer import transfer_to_robot
 
-        if not (p["target_bag"] and p["target_state_topic"] and p["target_command_topic"]):
+        if not (p["target_bag"] and p["target_state_topic"] and (p["target_command_topic"] or p["effort_joints"])):
             raise ParameterError("parameter 'target_state_topic': a robot's bag needs target_bag, target_state_topic "
-                                 "and target_command_topic")
+                                 "and target_command_topic (or effort_joints)")
         given = getattr(self, "_parameter_overrides", None) or {}
         cfg = None if p["scenario"] and "aligner" not in given else self.cfg  # the scenario's transfer section
         try:
@@ -260,7 +260,8 @@ class AlignmentNode(Node):
                 joints=p["joints"], state_map=p["state_map"], start_time=p["robot_start_time"],
                 end_time=p["robot_end_time"] or None, n_source=p["n_source"] if "n_source" in given else None,
                 n_target=p["n_target"] if "n_target" in given else None, mapping_out=p["mapping_out"] or None,
-                policy_out=p["policy_out"] or None, log=self.get_logger().info)
+                policy_out=p["policy_out"] or None, effort_joints=p["effort_joints"] or None,
+                log=self.get_logger().info)
         except (BagError, ValueError) as exc:
             raise ParameterError(f"parameter 'target_bag' = {p['target_bag']!r}: {exc}") from None
         mapping, s = res["mapping"], res["summary"]

@@ -46,6 +46,8 @@ PARAMETERS = [
     Param("joints", None, "str_list", "JointState: one joint per position coordinate of the target task, in its order"),
     Param("state_map", None, "str_list", "instead of joints: '<joint>.position' / '<joint>.velocity' per state "
           "coordinate (Imu: roll, pitch, yaw, roll_rate, pitch_rate, yaw_rate, p, q, r)"),
+    Param("effort_joints", None, "str_list", "JointState: the actions are these joints' effort (what the robot "
+          "reports it applied; exact whatever the topics' timing); target_command_topic is then not needed"),
     Param("robot_start_time", 0.0, "float", "excitation segment: robot seconds from the bag's first state",
           nonnegative),
     Param("robot_end_time", 0.0, "float", "excitation segment end (0: the end of the bag)", nonnegative),
