@@ -8,6 +8,7 @@ closest name, exit 2, before the node says anything else; never a traceback; and
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from pathlib import Path
 
@@ -147,8 +148,36 @@ def test_every_executable_in_the_root_namespace(graph, tmp_path):
 def test_help_is_plain_text(exe):
     """`--help` prints plain text: no reST roles or double back-quotes (issue 19, item 8)."""
     import re
-    import subprocess
 
     out = subprocess.run(command(exe, "--help"), capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert not re.search(r":(func|class|mod|meth|data|attr):`|``", out.stdout), out.stdout
+
+
+def test_ctrl_c_during_start_up_is_no_traceback(graph, tmp_path):
+    """SIGINT while a node is still importing (a second or two on a loaded machine) or starting ROS:
+    a quiet exit, never a KeyboardInterrupt traceback."""
+    import signal
+    import time
+
+    g = graph
+    procs = []
+    for delay in (0.3, 0.8, 1.5, 3.0):
+        cases = [("simulator", []), ("learner", ros_args(scenario="sm_to_sm")),
+                 ("recorder", ros_args(output=str(tmp_path / f"bag_{delay}")))]
+        for exe, args in cases:
+            procs.append((delay, g.run_command(command(exe, *args), label=f"{exe}_{delay}", cwd=tmp_path)))
+    t0 = time.monotonic()
+    for delay, proc in sorted(procs, key=lambda x: x[0]):
+        left = delay - (time.monotonic() - t0)
+        if left > 0:
+            try:
+                proc.proc.wait(timeout=left)  # waits on the process, not blindly
+            except subprocess.TimeoutExpired:
+                pass
+        proc.send_signal(signal.SIGINT)
+    for _, proc in procs:
+        rc = proc.proc.wait(timeout=60)
+        proc.close_log()
+        text = proc.log_text()
+        assert rc in (0, -signal.SIGINT) and "Traceback" not in text, f"{proc.name}: rc {rc}\n{text[-2000:]}"

@@ -139,6 +139,28 @@ class _StopSignals:
 _STOP = _StopSignals()
 
 
+def _startup_interrupt(signum, frame) -> None:  # noqa: ARG001
+    """SIGINT while a node executable is still importing (a second or two on a loaded machine): a
+    quiet exit 0 instead of a KeyboardInterrupt traceback from deep inside an import."""
+    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] not in ("-m", "-c") else "node"
+    os.write(2, f"{name}: interrupted during start-up: exiting\n".encode())
+    os._exit(EXIT_OK)
+
+
+def _launched_as_a_node() -> bool:
+    """True in a process started as ``python -m maxdt_ros.ros.nodes.<node>`` or by a ``ros2 run``
+    launcher (which sets argv[0] to the executable's name before it imports the node)."""
+    orig = list(getattr(sys, "orig_argv", []))
+    if "-m" in orig[:-1] and orig[orig.index("-m") + 1].startswith(__name__ + "."):
+        return True
+    return bool(sys.argv) and os.path.basename(sys.argv[0]) in ("simulator", "alignment", "learner", "recorder",
+                                                                "controller")
+
+
+if _launched_as_a_node() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    signal.signal(signal.SIGINT, _startup_interrupt)  # until run_node takes over
+
+
 def critical():
     """``with critical(): ...``: SIGINT/SIGTERM wait until the block is done (see _DeferredSignals)."""
     return _DEFERRED
@@ -193,22 +215,30 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     # Synchronous publication: lower and steadier lock-step latency than the asynchronous
     # default (measured: p99 ~0.4 ms instead of ~4 ms); the caller may choose otherwise.
     os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")
-    import rclpy
-    import rclpy.node
-    from rclpy.executors import ExternalShutdownException
+    if signal.getsignal(signal.SIGINT) is _startup_interrupt:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # rclpy chains to the handler it finds
+    try:  # a Ctrl-C before the node runs is an interruption, not a traceback
+        import rclpy
+        import rclpy.node
+        from rclpy.executors import ExternalShutdownException
 
-    from ..params import ParameterError, check_parameters
+        from ..params import ParameterError, check_parameters
 
-    problem = _mapping_parameter(argv)
-    if problem:  # rcl would refuse it with "Unknown YAML event" (and an rcl ERROR line first)
-        print(f"{prog}: error: {problem}", file=sys.stderr, flush=True)
-        return EXIT_BAD_PARAMETER
-    if not _init_ros(prog, argv, own_signal_handlers=deferred_signals or stop_event is not None):
-        return EXIT_BAD_PARAMETER
-    if stop_event is not None:
-        _STOP.install(stop_event)
-    elif deferred_signals:
-        _DEFERRED.install()
+        problem = _mapping_parameter(argv)
+        if problem:  # rcl would refuse it with "Unknown YAML event" (and an rcl ERROR line first)
+            print(f"{prog}: error: {problem}", file=sys.stderr, flush=True)
+            return EXIT_BAD_PARAMETER
+        if not _init_ros(prog, argv, own_signal_handlers=deferred_signals or stop_event is not None):
+            return EXIT_BAD_PARAMETER
+        if stop_event is not None:
+            _STOP.install(stop_event)
+        elif deferred_signals:
+            _DEFERRED.install()
+    except KeyboardInterrupt:
+        _ignore_further_interrupts()
+        print(f"{prog}: interrupted during start-up: exiting", file=sys.stderr, flush=True)
+        _destroy(None)
+        return EXIT_OK
     node = None
     rc = EXIT_OK
     try:

@@ -128,9 +128,12 @@ class RecorderNode(Node):
             typestore = make_typestore(sorted({t for t in self.wanted.values() if t}))
         except BagError as exc:
             raise ParameterError(f"parameter 'types': {exc}") from None
-        self.writer = BagWriter(self.output, storage=p["storage"], flush_every=p["flush_every"],
-                                typestore=typestore,
-                                custom_data={"recorder": "maxdt_ros recorder", "node": self.get_fully_qualified_name()})
+        try:  # (another recorder may have created the same default name in the same second)
+            self.writer = BagWriter(self.output, storage=p["storage"], flush_every=p["flush_every"],
+                                    typestore=typestore, custom_data={"recorder": "maxdt_ros recorder",
+                                                                      "node": self.get_fully_qualified_name()})
+        except BagError as exc:
+            raise ParameterError(f"parameter 'output' = {out!r}: {exc}") from None
         self._flushes = 0
         self.skipped: dict[str, int] = {}
         self.unreadable: dict[str, int] = {}  # messages not written: the bag's reader could not read them
