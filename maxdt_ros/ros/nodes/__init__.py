@@ -48,8 +48,13 @@ def status_publisher(node):
 class BackgroundSpin:
     """A SingleThreadedExecutor holding ``node``, spun in a daemon thread: the node's parameter
     services, timers and ordinary callbacks, while the main thread runs its hot path on manual
-    entities. Shutdown races end the thread quietly; anything else is logged. :meth:`stop` shuts
-    the executor down and joins the thread."""
+    entities. Shutdown races end the thread quietly; anything else is logged. :meth:`stop` lets
+    the thread leave its wait, joins it, then shuts the executor down: rclpy's
+    ``Executor.shutdown`` destroys the guard condition a thread still waiting on it uses (seen as
+    a segfault on SIGINT at load 16), so it must come after the join."""
+
+    #: the longest the thread waits before it looks at the stop flag again (s)
+    WAKE_S = 0.1
 
     def __init__(self, node) -> None:
         import threading
@@ -59,6 +64,7 @@ class BackgroundSpin:
         self.node = node
         self.executor = SingleThreadedExecutor(context=node.context)
         self.executor.add_node(node)
+        self._stop = threading.Event()
         self.thread = threading.Thread(target=self._spin, name="executor", daemon=True)
         self.thread.start()
 
@@ -66,7 +72,8 @@ class BackgroundSpin:
         from rclpy.executors import ExternalShutdownException
 
         try:
-            self.executor.spin()
+            while not self._stop.is_set() and self.node.context.ok():
+                self.executor.spin_once(timeout_sec=self.WAKE_S)
         except (ExternalShutdownException, KeyboardInterrupt):
             pass
         except Exception as exc:  # noqa: BLE001 - shutdown races
@@ -74,8 +81,10 @@ class BackgroundSpin:
                 self.node.get_logger().error(f"executor thread: {exc}")
 
     def stop(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.thread.join(timeout=2.0)
+        self._stop.set()
+        self.thread.join(timeout=10.0)  # within WAKE_S, or longer on a loaded machine
+        if not self.thread.is_alive():  # never destroy what a waiting thread still uses
+            self.executor.shutdown(timeout_sec=1.0)
 
 
 class _DeferredSignals:
