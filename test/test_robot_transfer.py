@@ -1,11 +1,13 @@
 """Transfer to a robot this package did not write (issue 18), end to end.
 
 The robots are test/foreign_robots.py: rclpy, sensor_msgs and std_msgs only, their own physics,
-rate and clock (robot time runs ``RTF`` times faster than the wall). For the cart-pole: record it
-with the package's recorder under random excitation, align from the bag with ``maxdt align``
-(cp_to_cp's source task and π*_S), run the transferred policy with the controller node on a fresh
-robot and compare its closed-loop cost, episode by episode from the same start states, with the
-robot's own LQR run by the same controller. The same for the Imu attitude robot (qr_to_qr's source).
+rate and clock (robot time runs ``RTF`` times faster than the wall). Here the Imu attitude robot:
+record it with the package's recorder under random excitation, align from the bag with ``maxdt
+align`` (qr_to_qr's source task and π*_S), run the transferred policy with the controller node on
+a fresh robot and compare its closed-loop cost, episode by episode from the same start states,
+with the robot's own LQR run by the same controller; and the alignment node on a robot's bag. The
+cart-pole robot's end-to-end test is test/test_robot_readme.py (it runs the README's lines). The
+helpers here are shared with it.
 """
 
 from __future__ import annotations
@@ -101,15 +103,21 @@ def record(g: Graph, tmp_path: Path, kind: str, ns: str, state_topic: str, state
     return bag
 
 
-def run_controller(g: Graph, kind: str, ns: str, policy_file: Path, label: str, episodes: int, extra: dict):
-    """Episode costs of ``policy_file`` on a fresh robot (seed 7: the same start states every time)."""
+def run_controller(g: Graph, kind: str, ns: str, policy_file: Path | None, label: str, episodes: int, extra: dict,
+                   command: list | None = None, cwd=None):
+    """Episode costs of ``policy_file`` on a fresh robot (seed 7: the same start states every time);
+    ``command``: the controller's command line instead (in the root namespace, run in ``cwd``)."""
     eps = episodes_of(g, f"{ns}/episodes")
     robot = start_robot(g, kind, ns, f"{label}_robot", seed=7, episode_seconds=4.0, wait_for_command=True)
-    ctl = g.start("controller", namespace=f"/{label}", label=f"{label}_controller",
-                  parameters={"policy_file": str(policy_file), "command_topic": f"{ns}/command", **extra})
+    if command is None:
+        ctl = g.start("controller", namespace=f"/{label}", label=f"{label}_controller",
+                      parameters={"policy_file": str(policy_file), "command_topic": f"{ns}/command", **extra})
+        topic = f"/{label}/controller/status"
+    else:
+        ctl = g.run_command(command, label=f"{label}_controller", cwd=cwd)
+        topic = "/controller/status"
     g.wait_until(lambda: len(eps) >= episodes, START_TIMEOUT + episodes * 4.0 / RTF * 4,
                  f"{episodes} episodes of {label}", procs=[robot, ctl])
-    topic = f"/{label}/controller/status"
     status = g.wait_until(lambda: (d := g.latest_json(topic)) is not None and d["commands"] > 0 and d, 10.0,
                           f"{topic} with commands", procs=[robot, ctl])
     for p in (ctl, robot):
@@ -179,29 +187,13 @@ def _transfer_and_compare(g: Graph, tmp_path: Path, *, kind: str, ns: str, state
     return report
 
 
-def test_cart_pole_robot_record_align_control_within_2x_lqr(graph, tmp_path):
-    """The goal: within 2x the robot's LQR cost from <= 2 minutes of robot time. Measured with the
-    actions the robot reports (JointState effort of 'cart') and with its command topic's timing."""
-    r = _transfer_and_compare(graph, tmp_path, kind="cart_pole", ns="/robot", state_topic="/robot/joint_states",
-                              state_type="sensor_msgs/msg/JointState", config="config/experiments/cp_to_cp.yaml",
-                              sigma=3.0, robot_seconds=30.0, rate=100.0, system="cart_pole",
-                              variants={"effort": ["--joints", "cart", "pole", "--effort-joints", "cart"],
-                                        "command": ["--joints", "cart", "pole"]},
-                              controller_extra={"joints": ["cart", "pole"]})
-    for v in ("effort", "command"):
-        assert r[v]["robot_seconds"] <= 120.0 and r[v]["traces"] >= 10, r
-    assert r["effort"]["falls"] == 0, r
-    assert r["effort"]["ratio"] <= 2.0, r
-    assert r["command"]["falls"] == 0, r  # its ratio is reported, not asserted (see the README)
-
-
 def test_imu_attitude_robot_record_align_control(graph, tmp_path):
     """The Imu robot has no effort: its actions come from the command topic's timing. The ratio is
     reported; the test asserts the pipeline runs end to end and the transferred policy does not fall."""
     r = _transfer_and_compare(graph, tmp_path, kind="attitude", ns="/drone", state_topic="/drone/imu",
                               state_type="sensor_msgs/msg/Imu", config="config/experiments/qr_to_qr.yaml",
                               sigma=0.1, robot_seconds=30.0, rate=50.0, system="quadrotor",
-                              variants={"command": []}, controller_extra={"state_type": "imu"},
+                              variants={"command": []}, controller_extra={"state_type": "imu", "watchdog_timeout": 0.25},
                               episode_seconds=1.0)
     assert r["command"]["robot_seconds"] <= 120.0 and r["command"]["traces"] >= 10, r
     assert r["command"]["falls"] == 0, r

@@ -611,7 +611,10 @@ def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: S
         delays = {d: _delay_residual(series, segs, system, d)[0] for d in range(-int(max_delay), int(max_delay) + 1)}
         finite = {d: r for d, r in delays.items() if math.isfinite(r)}
         command_delay = min(finite, key=finite.get) if finite else 0
-    series = _delayed(series, int(command_delay))
+    if command_delay:
+        series = _delayed(series, int(command_delay))
+        segs, cuts, period = _segments(series, names, angles, np.asarray(system.start_spread, float), gap_factor,
+                                       reset_tolerance, start_time, end_time)  # the shifted ends have no command
     switches = (0, 0)
     if resolve_switches:
         series, *switches = _resolve_switches(series, segs, system)

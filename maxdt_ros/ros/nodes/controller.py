@@ -24,7 +24,8 @@ state follows, the watchdog takes over); a policy of the wrong shape for the tas
 is kept); a JointState without a joint of the map stops the node (exit 1) naming the joint and the
 joints the message has, since no state can come from that robot.
 
-Watchdog: no valid state for ``watchdog_timeout`` (0: 1.5 measured state periods) → the node stops
+Watchdog: no valid state for ``watchdog_timeout`` (0: 1.5 measured state periods, at least 1.2 times
+the 99th percentile of the recent ones) → the node stops
 commanding (``stale_action`` zero: one zero command first), says so once, and resumes with the next
 valid state. No state at all within ``state_timeout`` of start-up → exit 1 naming the topic.
 
@@ -116,7 +117,8 @@ class ControllerNode(Node):
                          "resumed": 0, "skipped_states": 0, "policies": 1 if self.policy is not None else 0}
         self._lock = threading.Lock()
         self._latency = collections.deque(maxlen=2000)  # seconds, take -> publish
-        self._periods = collections.deque(maxlen=50)  # wall seconds between valid states
+        self._periods = collections.deque(maxlen=200)  # wall seconds between valid states
+        self._auto_timeout, self._auto_age = None, 0
         self._last_state = None
         self._last_state_time = None
         self._stale = False
@@ -283,11 +285,18 @@ class ControllerNode(Node):
     # ----------------------------------------------------------------- commanding
 
     def _watchdog_timeout(self) -> float:
+        """``watchdog_timeout``, or (0) 1.5 median state periods, but at least 1.2 times the 99th
+        percentile of the last 200 periods: a steady robot is declared stale within 2 of its
+        periods, one whose states arrive irregularly (a loaded machine) not at every late state."""
         if self.p["watchdog_timeout"] > 0:
             return float(self.p["watchdog_timeout"])
         if len(self._periods) < 3:
             return 0.5  # until the state period is measured
-        return 1.5 * float(np.median(self._periods))
+        if self._auto_timeout is None or self._auto_age >= 20:
+            per = np.asarray(self._periods)
+            self._auto_timeout = max(1.5 * float(np.median(per)), 1.2 * float(np.percentile(per, 99)))
+            self._auto_age = 0
+        return self._auto_timeout
 
     def _publish(self, action: np.ndarray) -> None:
         self._cmd.data = [float(x) for x in action]
@@ -331,8 +340,9 @@ class ControllerNode(Node):
         return newest, t_taken
 
     def _on_valid_state(self, s: np.ndarray, now: float) -> None:
-        if self._last_state_time is not None:
+        if self._last_state_time is not None and not self._stale:
             self._periods.append(now - self._last_state_time)
+            self._auto_age += 1
         self._last_state, self._last_state_time = s, now
         if self._stale:
             self._stale = False

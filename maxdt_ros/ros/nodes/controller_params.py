@@ -34,7 +34,9 @@ PARAMETERS = [
           "state message", nonnegative),
     Param("action_limit", None, "float_list", "per-action saturation; unset: the policy file's, else the task's"),
     Param("watchdog_timeout", 0.0, "float", "seconds without a valid state after which the controller stops "
-          "commanding (stale_action); 0: 1.5 times the measured state period", nonnegative),
+          "commanding (stale_action); 0: 1.5 times the measured median state period, at least 1.2 times the 99th "
+          "percentile of the last 200 periods (no false alarms from a robot whose states arrive irregularly)",
+          nonnegative),
     Param("stale_action", "zero", "str", "when states go stale: zero (publish one zero command, then none) or "
           "hold (publish nothing: the robot holds the last command)", one_of("zero", "hold")),
     Param("state_timeout", 10.0, "float", "exit with an error naming state_topic if no state arrives within this "
