@@ -179,3 +179,22 @@ def test_a_reloaded_learner_dump_does_not_reuse_the_old_runs_files(tmp_path):
         _learner_scenario(tmp_path, *common, "-p", f"checkpoint_file:={old_ck}")
     assert {f: f.read_text() for f in before} == before
     assert _learner_scenario(tmp_path, *common, "-p", f"results_file:={tmp_path / 'new.json'}").name == "sm_to_sm"
+
+
+@pytest.mark.parametrize("exe", ["learner", "alignment", "simulator", "recorder", "controller"])
+def test_every_p_example_in_help_works_as_typed(exe):
+    """Defect 7, for every node: each `-p '...'` example of `--help`, split as a shell splits it,
+    is a parameter rcl accepts (a YAML scalar or list, not a mapping); a mapping-valued string
+    holds the mapping."""
+    from maxdt_ros.ros.nodes import _mapping_parameter
+
+    out = subprocess.run([sys.executable, "-m", f"maxdt_ros.ros.nodes.{exe}", "--help"], capture_output=True,
+                         text=True, timeout=60)
+    examples = re.findall(r"-p ('[^']*'|[\w.]+:=\"[^\"]*\"|[\w.]+:=\S+)", out.stdout)
+    assert examples or exe == "simulator", out.stdout
+    for ex in examples:
+        argv = ["--ros-args", "-p", *shlex.split(ex)]
+        assert _mapping_parameter(argv) is None, (exe, ex)
+        value = yaml.safe_load(argv[2].partition(":=")[2])
+        if isinstance(value, str) and value.strip().startswith("{"):
+            assert isinstance(yaml.safe_load(value), dict), (exe, ex)

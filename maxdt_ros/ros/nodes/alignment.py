@@ -17,7 +17,8 @@ at start-up with an error naming the file (exit code 2).
 
 **Aligner**: ``aligner`` names one of :func:`maxdt_ros.core.align.aligner_names` (``uma``, the
 paper's, by default; ``dynamics``, ``gw``, ``anchored``) and ``aligner_params`` its parameters as
-a JSON or YAML mapping string (e.g. ``'{mode: feasible}'``); for ``uma`` the k, mu, d, ... parameters
+a JSON or YAML mapping string (``-p 'aligner_params:="{mode: feasible}"'``: -p reads its value as
+YAML, so the inner quotes make it a string); for ``uma`` the k, mu, d, ... parameters
 below apply as well. The traces' actions reach the aligner (``dynamics`` needs them).
 
 **From a file**: ``mapping_file`` names an :class:`~maxdt_ros.core.mapping.InterStateMapping`

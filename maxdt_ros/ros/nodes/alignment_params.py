@@ -37,7 +37,8 @@ PARAMETERS = [
     Param("stride", 1, "int", "keep every stride-th state of each trace", lambda v: None if v >= 1
           else "must be >= 1"),
     Param("aligner", "uma", "str", "aligner of core.align (uma, dynamics, gw, anchored)"),
-    Param("aligner_params", "", "str", "the aligner's parameters as a JSON/YAML mapping string; empty: defaults"),
+    Param("aligner_params", "", "str", "the aligner's parameters as a JSON/YAML mapping string, e.g. -p "
+          "'aligner_params:=\"{mode: feasible}\"' (the inner quotes make it a string); empty: defaults"),
     Param("mapping_file", "", "str", "publish this InterStateMapping .npz instead of aligning"),
     # a foreign robot's bag (its state and command topics) as the target side (issue 18)
     Param("target_state_topic", "", "str", "target_bag is a robot's bag: its sensor_msgs/JointState, sensor_msgs/Imu "
