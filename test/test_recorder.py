@@ -394,3 +394,31 @@ def test_a_late_matching_recorder_records_every_policy_and_no_silent_topic(graph
     topics = dict(g.node.get_topic_names_and_types())
     assert "/baseline/progress" in topics and "/baseline/trajectories" not in topics, sorted(topics)
     assert baseline.alive()
+
+
+def test_a_recorder_given_types_records_a_latched_history_sent_before_it_matched(graph, tmp_path):
+    """Issue 19, defect 6: `topics` with `types` subscribe at once, before the recorder knows any
+    publisher (volatile: a transient-local reader would not match a volatile writer); when the
+    publisher turns out transient-local and nothing has come, the recorder subscribes again
+    transient-local, so a latched history published before it started is recorded too."""
+    from maxdt_interfaces.msg import PolicyParameters
+
+    g = graph
+    pub = g.node.create_publisher(PolicyParameters, "/lt/policy", qos.POLICY)
+    policy = LinearGaussianPolicy.zeros(4, 1, sigma=1.0)
+    for i in range(20):
+        pub.publish(convert.policy_to_msg(policy, system="cart_pole", role="source", iteration=i + 1))
+    bag = tmp_path / "bag"
+    rec = g.start("recorder", parameters={"output": str(bag), "topics": ["/lt/policy"],
+                                          "types": ["maxdt_interfaces/msg/PolicyParameters"], "flush_period": 0.5})
+
+    def recorded() -> int:
+        try:
+            return {t["topic"]: t["count"] for t in bags.bag_info(bag)["topics"]}.get("/lt/policy", 0)
+        except Exception:  # noqa: BLE001 - no flush yet
+            return 0
+
+    g.wait_until(lambda: recorded() >= 20, 60, "20 policies in the bag", procs=[rec])
+    assert _stop(rec, signal.SIGINT) == 0, rec.log_text()
+    assert recorded() == 20
+    assert [m.iteration for _, _, _, m in bags.iter_messages(bag)] == list(range(1, 21))

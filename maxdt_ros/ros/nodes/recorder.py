@@ -13,7 +13,9 @@ publisher shows up (``get_topic_names_and_types``), failing after ``discovery_ti
 (the run's trajectories, states, commands, mapping, policy and progress). The subscription QoS
 follows the publishers present when subscribing (transient-local if they all are, so latched and
 trajectory histories are recorded too; best-effort if any is), else reliable + volatile (or
-transient-local for the topics in ``transient_local_topics``). A recorder started after the
+transient-local for the topics in ``transient_local_topics``); such a volatile subscription is made
+again transient-local once the topic's publishers show up, all transient-local, if nothing has
+come yet (their kept history is then recorded too). A recorder started after the
 publishers gets, of each latched topic, only what the publisher still keeps (ROS semantics): the
 last message of a depth-1 topic (``chi_s``), the last 100 of ``policy``, ``trajectories``,
 ``rollouts`` and ``progress``; start it first (``maxdt run --record`` does) to record everything
@@ -122,6 +124,7 @@ class RecorderNode(Node):
         self.failure: str | None = None
         self.started = time.monotonic()
         self.subscriptions_ = {}
+        self._blind: set[str] = set()  # subscribed volatile before any publisher was known (see _see_publishers)
         self._classes = {}
         self.received = 0
         try:
@@ -160,7 +163,7 @@ class RecorderNode(Node):
             self.writer.close()
             self._remove_empty_bag()
             raise ParameterError(f"parameter 'types': {exc}") from None
-        if self.record_all or any(t is None for t in self.wanted.values()):
+        if self.record_all or any(t is None for t in self.wanted.values()) or self._blind:
             self._poll = self.create_timer(GRAPH_POLL_S, self._discover)
         if p["flush_period"] > 0:
             self._flush_timer = self.create_timer(p["flush_period"], self.flush)
@@ -212,7 +215,9 @@ class RecorderNode(Node):
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
         cls = self._msg_class(msgtype)
-        qos, _ = self._subscription_qos(topic)
+        qos, offered = self._subscription_qos(topic)
+        if not offered and topic not in self.transient:
+            self._blind.add(topic)
         self.subscriptions_[topic] = self.create_subscription(
             cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
         self.wanted[topic] = msgtype
@@ -237,7 +242,24 @@ class RecorderNode(Node):
         except BagError as exc:
             self._fail(str(exc))
 
+    def _see_publishers(self) -> None:
+        """A topic subscribed volatile before any publisher was known (``topics`` with ``types``):
+        once its publishers show up, all transient-local, and nothing has come yet, subscribe again
+        transient-local, so what they published before the match (their kept history: a latched
+        policy, trajectories) is recorded too."""
+        for topic in sorted(self._blind):
+            pubs = self.get_publishers_info_by_topic(topic)
+            if not pubs:
+                continue
+            self._blind.discard(topic)
+            if topic in self.writer.topics or not all(
+                    i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in pubs):
+                continue
+            self.destroy_subscription(self.subscriptions_.pop(topic))
+            self._subscribe(topic, self.wanted[topic])
+
     def _discover_(self) -> None:
+        self._see_publishers()
         graph = dict(self.get_topic_names_and_types())
         for topic, types in graph.items():
             if topic in self.subscriptions_:
@@ -255,7 +277,7 @@ class RecorderNode(Node):
                 if mine and self.get_publishers_info_by_topic(topic):
                     self._subscribe(topic, normalize_type(mine[0]))
         missing = [t for t, v in self.wanted.items() if v is None]
-        if not missing and not self.record_all:
+        if not missing and not self.record_all and not self._blind:
             self._poll.cancel()
         elif missing and self.discovery_timeout > 0 and time.monotonic() - self.started > self.discovery_timeout:
             self._fail(f"no publisher of {', '.join(missing)} appeared within discovery_timeout = "
