@@ -1,6 +1,6 @@
 """The nodes of the graph, each a thin rclpy Node over the core plus a ``main()``.
 
-Each node module (``simulator``, ``alignment``, ``learner``, ``recorder``) defines its
+Each node module (``simulator``, ``alignment``, ``learner``, ``recorder``, ``controller``) defines its
 ``class XNode(Node)`` at module level and ``main(args=None)``, as ros2/examples do; its name,
 summary and parameter table live beside it in ``<node>_params.py``, which imports no rclpy (tests,
 tools and ``--help`` read them). The learner's three roles are classes in ``learner_roles.py``.
@@ -9,7 +9,10 @@ tools and ``--help`` read them). The learner's three roles are classes in ``lear
 starting ROS; ``rclpy.init``; build the node; refuse parameters it does not declare (naming the
 closest declared one) and ``use_sim_time`` (see :mod:`maxdt_ros.ros.params`); run it; on SIGINT (once or twice) or SIGTERM destroy
 the node and shut down cleanly; a bad parameter prints one clear line and exits 2; any other
-failure is logged with its traceback and exits 1.
+failure is logged with its traceback and exits 1. Every node goes through it, the recorder too
+(``stop_event``: its signals only ask it to stop, so it drains and closes its bag). A node calls
+:func:`~maxdt_ros.ros.params.check_parameters` itself right after declaring, so a refused name is
+the first thing it says; a Ctrl-C while it is still importing or starting ROS exits quietly.
 
 :data:`STATUS_TOPIC` is every node's JSON status (std_msgs/String, latched), made by
 :func:`status_publisher`: a private name (``<namespace>/<node>/status``), so that in the root
