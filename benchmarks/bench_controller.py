@@ -45,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds of states at --rate for the latency")
     ap.add_argument("--rate", type=float, default=100.0, help="state messages per second")
     ap.add_argument("--stalls", type=int, default=5, help="watchdog trials")
+    ap.add_argument("--watchdog-timeout", type=float, default=0.0, help="the controller's watchdog_timeout (0: its "
+                    "automatic one: 1.5 median state periods, at least 1.2 times their 99th percentile)")
     args = ap.parse_args(argv)
 
     import rclpy
@@ -68,7 +70,7 @@ def main(argv=None) -> int:
     waiter = Waiter(ctx, subscriptions=[sub])
     cmd = node_command("controller", parameters={
         "policy_file": str(_policy_file(tmp)), "state_topic": "/bench/joint_states", "joints": ["cart", "pole"],
-        "command_topic": "/bench/command"})
+        "command_topic": "/bench/command", "watchdog_timeout": args.watchdog_timeout})
     ctl = NodeProcess("controller", cmd, env=env, log_path=tmp / "controller.log")
     period = 1.0 / args.rate
     msg = JointState(name=["pole", "cart"], position=[0.01, 0.0], velocity=[0.0, 0.0], effort=[0.0, 0.0])
@@ -126,7 +128,7 @@ def main(argv=None) -> int:
                         break
             stalls.append(float("inf") if t_zero is None else (t_zero - t_last) / period)
         lat_ms = np.asarray(lat) * 1e3
-        out = {"rate_hz": args.rate, "states": n, "answered": len(lat), "latency_p50_ms": float(np.percentile(lat_ms, 50)),
+        out = {"rate_hz": args.rate, "watchdog_timeout": args.watchdog_timeout or "auto", "states": n, "answered": len(lat), "latency_p50_ms": float(np.percentile(lat_ms, 50)),
                "latency_p99_ms": float(np.percentile(lat_ms, 99)), "latency_max_ms": float(lat_ms.max()),
                "watchdog_periods": [round(x, 3) for x in stalls], "watchdog_periods_max": float(max(stalls)),
                "watchdog_within_2_periods": bool(max(stalls) <= 2.0)}

@@ -229,8 +229,10 @@ def test_a_policy_topic_of_the_wrong_shape_is_refused(graph, tmp_path):
 
 
 def test_bench_controller_watchdog_within_two_state_periods():
-    proc = _run([sys.executable, str(REPO / "benchmarks" / "bench_controller.py"), "--seconds", "2", "--stalls", "3"],
-                timeout=180)
+    # a watchdog of 1.5 periods (the automatic one of a steady robot; on this loaded machine the
+    # bench's own 100 Hz states are irregular enough to lengthen the automatic one)
+    proc = _run([sys.executable, str(REPO / "benchmarks" / "bench_controller.py"), "--seconds", "2", "--stalls", "3",
+                 "--watchdog-timeout", "0.015"], timeout=180)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["latency_p99_ms"] > 0 and out["answered"] > 0

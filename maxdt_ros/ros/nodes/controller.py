@@ -25,7 +25,8 @@ is kept); a JointState without a joint of the map stops the node (exit 1) naming
 joints the message has, since no state can come from that robot.
 
 Watchdog: no valid state for ``watchdog_timeout`` (0: 1.5 measured state periods, at least 1.2 times
-the 99th percentile of the recent ones) → the node stops
+the 99th percentile of the recent ones), counted from the last valid state's publication (its DDS
+source timestamp, where plausible for this host) → the node stops
 commanding (``stale_action`` zero: one zero command first), says so once, and resumes with the next
 valid state. No state at all within ``state_timeout`` of start-up → exit 1 naming the topic.
 
@@ -312,10 +313,11 @@ class ControllerNode(Node):
         self._publish(a)
         self._latency.append(time.perf_counter() - t_taken)
 
-    def _take_states(self, msg_type) -> tuple[np.ndarray | None, float]:
-        """The newest valid state of what the subscription holds (and its take time)."""
+    def _take_states(self, msg_type) -> tuple[np.ndarray | None, float, float]:
+        """The newest valid state of what the subscription holds, its take time (perf_counter) and
+        when it was published (monotonic; see :meth:`_published_at`)."""
         h = self._state_sub.handle
-        newest, t_taken = None, 0.0
+        newest, t_taken, t_pub = None, 0.0, 0.0
         while True:
             taken = h.take_message(msg_type, False)
             if taken is None:
@@ -336,8 +338,20 @@ class ControllerNode(Node):
                 continue
             if newest is not None:
                 self.counters["skipped_states"] += 1
-            newest = s
-        return newest, t_taken
+            newest, t_pub = s, self._published_at(taken[1])
+        return newest, t_taken, t_pub
+
+    @staticmethod
+    def _published_at(info) -> float:
+        """The monotonic time a state was published: its DDS source timestamp (the publisher's
+        system clock) where that is plausible for this host (0-1 s old), else now. The watchdog
+        counts from it, so the state's own delivery delay does not lengthen the watchdog."""
+        now = time.monotonic()
+        try:
+            age = (time.time_ns() - int(info["source_timestamp"])) * 1e-9
+        except (KeyError, TypeError, ValueError):
+            return now
+        return now - age if 0.0 <= age < 1.0 else now
 
     def _on_valid_state(self, s: np.ndarray, now: float) -> None:
         if self._last_state_time is not None and not self._stale:
@@ -395,7 +409,7 @@ class ControllerNode(Node):
                 waiter.wait_once(timeout)
                 if not ok():
                     raise ExternalShutdownException()
-                s, t_taken = self._take_states(msg_type)
+                s, t_taken, t_pub = self._take_states(msg_type)
                 now = time.monotonic()
                 running = self._control_step()
                 if not running:
@@ -405,7 +419,7 @@ class ControllerNode(Node):
                     self.get_logger().info("control = stop: one zero command sent, exiting")
                     return 0
                 if s is not None:
-                    self._on_valid_state(s, now)
+                    self._on_valid_state(s, t_pub)
                     if period is None and self.control == "run":
                         self._command(s, t_taken)
                 elif self._last_state_time is None:
