@@ -26,13 +26,15 @@ Three things live here:
 The package: :mod:`.typestore` (message definitions), :mod:`.writer` (BagWriter, QoS entries,
 trajectory batches), :mod:`.reader` (opening bags and run folders, iterating messages),
 :mod:`.digests` (exact copies of a batch), :mod:`.traces` (read_traces, read_policy), :mod:`.info`
-(bag_info) and :mod:`.align` (align_from_bags: offline Phase I). Every public name is importable
+(bag_info), :mod:`.align` (align_from_bags: offline Phase I) and :mod:`.foreign` (robot_traces: a
+foreign robot's state and command topics as traces on the task's step). Every public name is importable
 from ``maxdt_ros.bags``.
 """
 
 from .align import align_from_bags
 from .digests import batch_digest, trajectory_digests
 from .errors import BagError
+from .foreign import RobotTraces, StateMap, StateMapError, robot_traces, transfer_from_robot
 from .info import bag_info
 from .reader import bag_paths, iter_messages, run_bags, trajectory_topics
 from .traces import POLICY_TYPE, Traces, check_readable, read_policy, read_traces
@@ -64,4 +66,9 @@ __all__ = [
     "check_readable",
     "make_qos",
     "align_from_bags",
+    "RobotTraces",
+    "StateMap",
+    "StateMapError",
+    "robot_traces",
+    "transfer_from_robot",
 ]
