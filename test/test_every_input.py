@@ -223,9 +223,9 @@ def test_17_the_orchestrator_takes_only_its_learners_progress(tmp_path):
     from maxdt_ros.ros.orchestrator import load_graph_experiment
     from maxdt_ros.ros.orchestrator.run import Run
 
-    _, sc, _ = load_graph_experiment("tiny")
+    exp, sc, _ = load_graph_experiment("tiny")
     run = Run.__new__(Run)
-    run.sc, run.dir, run.done_roles, lines = sc, tmp_path, set(), []
+    run.exp, run.sc, run.dir, run.done_roles, lines = exp, sc, tmp_path, set(), []
     run.progress, run.log = {"source": [], "target": [], "baseline": []}, lines.append
     total = sc.transfer.improve.iterations
 

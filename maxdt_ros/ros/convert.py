@@ -470,7 +470,8 @@ def progress_to_dict(msg: LearningProgress, expect: dict | None = None) -> dict:
         if want is not None and msg.total_iterations != want:
             raise ConversionError(f"LearningProgress: {msg.phase} total_iterations = {msg.total_iterations}, "
                                   f"expected {want}")
-        if not 1 <= msg.iteration <= msg.total_iterations or msg.total_iterations > MAX_DIM:
+        if not (1 <= msg.iteration or msg.total_iterations == 0) or msg.iteration > msg.total_iterations \
+                or msg.total_iterations > MAX_DIM:
             raise ConversionError(f"LearningProgress: iteration {msg.iteration} of {msg.total_iterations}")
         if not (math.isfinite(msg.wall_time) and msg.wall_time >= 0):
             raise ConversionError(f"LearningProgress.wall_time = {msg.wall_time!r}")

@@ -6,7 +6,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 
 __all__ = ["STATE", "COMMAND", "LATCHED", "TRAJECTORIES", "ROLLOUTS", "PROGRESS", "SENSOR", "FREERUN_COMMAND", "POLICY",
-           "SERVICE"]
+           "SERVICE", "DESCRIPTION_CLIENT"]
 
 
 def _reliable(depth: int, *, latched: bool = False) -> QoSProfile:
@@ -23,6 +23,9 @@ COMMAND = _reliable(10)
 FREERUN_COMMAND = _reliable(10)
 #: latched: the last message reaches late joiners (mapping, policy, ~/status, description)
 LATCHED = _reliable(1, latched=True)
+#: a simulator client's description subscription: latched, 10 deep (a foreign latched message on
+#: the topic must not push the simulator's own description out of a depth-1 queue)
+DESCRIPTION_CLIENT = _reliable(10, latched=True)
 #: trajectory batches, kept for late joiners (an alignment node or recorder that starts after the
 #: learner published still gets them); receivers de-duplicate
 TRAJECTORIES = _reliable(100, latched=True)

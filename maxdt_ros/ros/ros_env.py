@@ -163,7 +163,10 @@ class RosEnv:
         ns = self.namespace
         self._pub = node.create_publisher(CommandBatch, f"{ns}/command", qos.COMMAND)
         self._sub = node.create_subscription(StateBatch, f"{ns}/state", _noop, qos.STATE, callback_group=group)
-        self._desc_sub = node.create_subscription(String, f"{ns}/description", _noop, qos.LATCHED,
+        # depth 10, not the latched depth 1: a late joiner gets the simulator's own latched
+        # description even when another publisher's latched message on the topic arrives after it
+        # (that one is dropped by _take_description, the simulator's is not lost behind it)
+        self._desc_sub = node.create_subscription(String, f"{ns}/description", _noop, qos.DESCRIPTION_CLIENT,
                                                   callback_group=group)
         self._client = node.create_client(Reset, f"{ns}/reset", callback_group=group)
         self._waiter = Waiter(node.context, subscriptions=[self._sub], clients=[self._client])
