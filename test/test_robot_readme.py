@@ -109,6 +109,7 @@ def test_readme_transfer_to_your_robot_within_2x_its_lqr(graph, tmp_path):
                                 "gain": summary_cmd["gain"], "command_delay": summary_cmd["command_delay"],
                                 "switches": summary_cmd["switches"]}}
     print(json.dumps(report))
+    (tmp_path / "report.json").write_text(json.dumps(report))
     assert summary["robot_seconds"] <= 120.0
     assert report["falls"] == 0, report
     assert report["ratio"] <= 2.0, report
