@@ -422,3 +422,30 @@ def test_a_recorder_given_types_records_a_latched_history_sent_before_it_matched
     assert _stop(rec, signal.SIGINT) == 0, rec.log_text()
     assert recorded() == 20
     assert [m.iteration for _, _, _, m in bags.iter_messages(bag)] == list(range(1, 21))
+
+
+def test_records_a_topic_with_the_type_its_publishers_publish(graph, tmp_path):
+    """In the root namespace /command has lock-step subscribers (CommandBatch) and a controller's
+    publisher (Float64MultiArray): the recorder takes a topic's type from its publishers, so it does
+    not subscribe to /command as CommandBatch (that crashed it once: SystemError in the executor)."""
+    import sys
+
+    from maxdt_interfaces.msg import CommandBatch
+
+    g = graph
+    g.node.create_subscription(CommandBatch, "/mixed/command", lambda m: None, 10)
+    code = ("import rclpy; from std_msgs.msg import Float64MultiArray; from maxdt_interfaces.msg import StateBatch; "
+            "rclpy.init(); n = rclpy.create_node('pub'); n.create_publisher(Float64MultiArray, '/mixed/command', 10); "
+            "n.create_publisher(StateBatch, '/mixed/state', 10); rclpy.spin(n)")
+    other = g.run_command([sys.executable, "-c", code], label="float_publisher")  # another process: another type
+    g.wait_until(lambda: g.node.count_publishers("/mixed/command") >= 1 and g.node.count_publishers("/mixed/state"),
+                 START_TIMEOUT, "the other process's publishers", procs=[other])
+    rec = g.start("recorder", parameters={"output": str(tmp_path / "bag")})
+    g.wait_until(lambda: "subscribed to /mixed/state" in rec.log_text(), START_TIMEOUT, "the recorder on /mixed/state",
+                 procs=[rec])
+    later = g.node.create_publisher(StateBatch, "/mixed/later", qos.STATE)  # a later discovery pass, to wait on
+    g.wait_until(lambda: later.get_subscription_count() >= 1, START_TIMEOUT, "the recorder on /mixed/later",
+                 procs=[rec])
+    assert g.node.count_subscribers("/mixed/command") == 1, rec.log_text()  # the probe's own
+    assert "/mixed/command" not in rec.log_text()
+    assert _stop(rec, signal.SIGINT) == 0, rec.log_text()

@@ -258,23 +258,34 @@ class RecorderNode(Node):
             self.destroy_subscription(self.subscriptions_.pop(topic))
             self._subscribe(topic, self.wanted[topic])
 
+    def _records_all_of(self, topic: str, types) -> bool:
+        """Without ``topics``: ``topic`` is a candidate (a type of ours in the graph, not excluded)."""
+        return (self.record_all and topic not in self.wanted and not any(r.fullmatch(topic) for r in self.exclude)
+                and any(t.split("/")[0] in DEFAULT_PACKAGES for t in types))
+
     def _discover_(self) -> None:
         self._see_publishers()
         graph = dict(self.get_topic_names_and_types())
         for topic, types in graph.items():
             if topic in self.subscriptions_:
                 continue
-            if topic in self.wanted and self.wanted[topic] is None:
-                if not self.get_publishers_info_by_topic(topic):
+            wanted = topic in self.wanted and self.wanted[topic] is None
+            if not wanted and not self._records_all_of(topic, types):
+                continue
+            # the types its publishers publish (a subscriber's type is not what is recorded: in the
+            # root namespace /command has lock-step subscribers and a controller's publisher)
+            published = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)})
+            if wanted:
+                if not published:
                     continue
-                if len(types) != 1:
-                    self._fail(f"topic {topic} has several types in the graph ({', '.join(types)}); give "
+                if len(published) != 1:
+                    self._fail(f"topic {topic} is published with several types ({', '.join(published)}); give "
                                f"'types'")
                     return
-                self._subscribe(topic, normalize_type(types[0]))
-            elif self.record_all and topic not in self.wanted and not any(r.fullmatch(topic) for r in self.exclude):
-                mine = [t for t in types if t.split("/")[0] in DEFAULT_PACKAGES]
-                if mine and self.get_publishers_info_by_topic(topic):
+                self._subscribe(topic, normalize_type(published[0]))
+            else:
+                mine = [t for t in published if t.split("/")[0] in DEFAULT_PACKAGES]
+                if mine:
                     self._subscribe(topic, normalize_type(mine[0]))
         missing = [t for t, v in self.wanted.items() if v is None]
         if not missing and not self.record_all and not self._blind:
