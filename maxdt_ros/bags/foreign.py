@@ -35,7 +35,8 @@ acted on the step before or after it is a race the bag cannot settle (measured o
 attitude robot at load 14: 11 % of all steps, about half the steps at a change, had the command
 of the neighbouring step). With ``resolve_switches`` (default) each change is placed on the step,
 of the bag's and its two neighbours, where a linear model fitted on the certain steps (away from
-any change) predicts the robot best.
+any change) predicts the robot clearly best (under half the bag's placement's residual; near the
+goal only, where the model holds).
 
 **Efforts.** A robot whose JointState reports the applied effort (``effort_joints``: the joints
 whose effort is the action, e.g. ``['cart']``) gives exact actions: the effort in state i+1 is the
@@ -548,8 +549,8 @@ def _resolve_switches(series: RobotSeries, segs, system) -> tuple[RobotSeries, i
     for c in changes:
         # the old command must hold over c-2, c-1 and the new one over c, c+1 (a change every >= 3 steps)
         if c < 2 or c + 2 > len(A) or not (inside[c - 2] and inside[c + 1]) or \
-                not (np.all(A[c - 2] == A[c - 1]) and np.all(A[c + 1] == A[c])):
-            continue
+                not (np.all(A[c - 2] == A[c - 1]) and np.all(A[c + 1] == A[c])) or not near[c - 1:c + 2].all():
+            continue  # (only near the goal, where the linear model holds)
         old, new = A[c - 1].copy(), A[c].copy()
         old_c, new_c = Ac[c - 1], Ac[c]
         costs = {}
@@ -557,6 +558,8 @@ def _resolve_switches(series: RobotSeries, segs, system) -> tuple[RobotSeries, i
             start = c + shift
             costs[shift] = sum(residual(j, new_c if j >= start else old_c) for j in (c - 1, c, c + 1))
         best = min(costs, key=costs.get)
+        if costs[best] > 0.5 * costs[0]:
+            continue  # not clearly better than where the bag put it
         if best == -1:
             A[c - 1] = new
             moved += 1
