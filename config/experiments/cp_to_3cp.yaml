@@ -56,12 +56,13 @@ aligners:
   uma: {}
   gw: {}
   anchored: {pairs: [[x, x, 0.25], [theta, theta1, 0.2]]}
-# The rows: the three-link chain is most of the suite's stepping (a row costs about the same as
-# any other), so the Algorithm 1 rows of the aligners beside the paper's (dynamics, gw, anchored
-# with tracking) are left out here; every other scenario runs them.
-rows: [random, zero, budget_matched, control, transfer, mapped_dynamics, mapped_oracle, paper, oracle, ideal]
+# The rows and seeds: the three-link chain is most of the suite's stepping (a row costs about the
+# same as any other, ~10 min of this 2-core machine per seed under load), so this scenario runs
+# the rows the judgement needs (the no-source rows, the control, the default transfer, the ideal)
+# on 4 seeds; `rows:` and `seeds:` here, or `maxdt experiments --seeds 10`, run more.
+rows: [random, zero, budget_matched, control, transfer, ideal]
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
-seeds: 10
+seeds: 4
 quick:
   seeds: 2
   source_policy: {pg: {iterations: 15}}
