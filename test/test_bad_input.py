@@ -63,7 +63,8 @@ BAD_INPUT = [
     ("`--resume` of a folder that is not a run", "`--resume DIR: not a run folder (no config.yaml)`, exit 2",
      "test_bad_input.py::test_resume_of_a_folder_that_is_not_a_run"),
     ("alignment with too few points (core, and over `trajectories`)",
-     "`X_source: needs at least k+1 = 5 points for k = 4 neighbours, got 2`; the alignment node logs "
+     "`aligner uma: only 2 distinct source states (for k = 4 neighbours) in the traces, needs at least 5` "
+     "(`core.uma.align` itself: `X_source: needs at least k+1 = 5 points ...`); the alignment node logs "
      "`alignment failed: ...`, sets `last_error` in `~/status`, stays up and aligns once enough arrive",
      "test_uma.py::test_too_few_points, test_bad_input.py::test_nodes_that_get_bad_input_over_a_topic_stay_up"),
     ("a mapping with mismatched dims (core, and over `chi_s`)",
@@ -294,7 +295,7 @@ def test_nodes_that_get_bad_input_over_a_topic_stay_up(target_learner_graph):
         tpub[side].publish(trajectories_to_msg(src, domain=side, system=system.name))
     d = g.wait_json("/alignment/alignment/status", lambda d: "alignment failed" in d.get("last_error", ""), timeout=60,
                     what="the alignment node to fail on too few points")
-    assert "needs at least k+1 = 5 points for k = 4 neighbours, got 2" in d["last_error"]
+    assert "only 2 distinct source states (for k = 4 neighbours) in the traces, needs at least 5" in d["last_error"]
     # ... and it is still up: enough points (a newer batch on each side) give a mapping
     more = sample_traces(InProcessEnv(system), lqr_policy(system, 1.0), 1, np.random.default_rng(1), 20)
     for side in ("source", "target"):
