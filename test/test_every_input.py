@@ -19,7 +19,7 @@ pytest.importorskip("maxdt_interfaces", reason="the interface package (msg_defs)
 
 from rclpy.parameter import Parameter  # noqa: E402
 
-from maxdt_interfaces.msg import LearningProgress, TrajectoryBatch  # noqa: E402
+from maxdt_interfaces.msg import TrajectoryBatch  # noqa: E402
 from maxdt_interfaces.srv import Reset  # noqa: E402
 
 from maxdt_ros.core.env import InProcessEnv  # noqa: E402
