@@ -37,7 +37,12 @@ Cost: each callback also takes whatever else its subscription already holds (up 
 ``TAKE_BATCH``), and the loop runs ``rclpy.experimental.EventsExecutor`` where rclpy has it
 (``MAXDT_RECORDER_EXECUTOR=single`` selects ``SingleThreadedExecutor``): measured here, about 90 us
 of recorder CPU per paced 2 KB message (200 us with SingleThreadedExecutor) and over 12,000
-messages/s on bursts.
+messages/s on bursts, before issue 19's read-back check: every message is decoded with the bag's
+own definitions (and a TrajectoryBatch / PolicyParameters checked as ``read_traces`` /
+``read_policy`` do) before it is written, about 30 us more for a 2 KB StateBatch and 0.4 ms for a
+64 KB TrajectoryBatch (measured here); what does not read back is counted as ``unreadable``, not
+written. Memory: DDS keeps each subscription's ``qos_depth`` slots at the largest message they
+held, so a recorder's memory is bounded by ``qos_depth`` x the largest message of each topic.
 """
 
 from __future__ import annotations
