@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import ast
 import json
-import math
+import signal
 import sys
 from pathlib import Path
 
@@ -31,7 +31,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import foreign_robots  # noqa: E402
 
 ROBOT = str(Path(__file__).resolve().parent / "foreign_robots.py")
-RTF = 4.0  # robot seconds per wall second
+RTF = 4.0  # robot seconds per wall second (recording)
+EVAL_RTF = 2.0  # ... in the closed-loop runs
+EPISODE_S = 3.0  # robot seconds per evaluation episode
 START_TIMEOUT = 30.0
 
 
@@ -50,8 +52,8 @@ def robot_lqr_gain(phys, dt: float) -> np.ndarray:
     return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
 
 
-def start_robot(g: Graph, kind: str, ns: str, label: str, **params):
-    args = [sys.executable, ROBOT, kind, "--ros-args", "-r", f"__ns:={ns}", "-p", f"realtime_factor:={RTF}"]
+def start_robot(g: Graph, kind: str, ns: str, label: str, rtf: float = RTF, **params):
+    args = [sys.executable, ROBOT, kind, "--ros-args", "-r", f"__ns:={ns}", "-p", f"realtime_factor:={rtf}"]
     for key, value in params.items():
         args += ["-p", f"{key}:={json.dumps(value) if not isinstance(value, bool) else str(value).lower()}"]
     return g.run_command(args, label=label)
@@ -108,7 +110,10 @@ def run_controller(g: Graph, kind: str, ns: str, policy_file: Path | None, label
     """Episode costs of ``policy_file`` on a fresh robot (seed 7: the same start states every time);
     ``command``: the controller's command line instead (in the root namespace, run in ``cwd``)."""
     eps = episodes_of(g, f"{ns}/episodes")
-    robot = start_robot(g, kind, ns, f"{label}_robot", seed=7, episode_seconds=4.0, wait_for_command=True)
+    # closed loop at half the recording's speed: at 4x the controller has 2.5 ms per robot step,
+    # which a loaded 2-core machine does not always give (late commands, falls, in the LQR runs too)
+    robot = start_robot(g, kind, ns, f"{label}_robot", rtf=EVAL_RTF, seed=7, episode_seconds=EPISODE_S,
+                        wait_for_command=True)
     if command is None:
         ctl = g.start("controller", namespace=f"/{label}", label=f"{label}_controller",
                       parameters={"policy_file": str(policy_file), "command_topic": f"{ns}/command", **extra})
@@ -116,7 +121,7 @@ def run_controller(g: Graph, kind: str, ns: str, policy_file: Path | None, label
     else:
         ctl = g.run_command(command, label=f"{label}_controller", cwd=cwd)
         topic = "/controller/status"
-    g.wait_until(lambda: len(eps) >= episodes, START_TIMEOUT + episodes * 4.0 / RTF * 4,
+    g.wait_until(lambda: len(eps) >= episodes, START_TIMEOUT + episodes * EPISODE_S / EVAL_RTF * 4,
                  f"{episodes} episodes of {label}", procs=[robot, ctl])
     status = g.wait_until(lambda: (d := g.latest_json(topic)) is not None and d["commands"] > 0 and d, 10.0,
                           f"{topic} with commands", procs=[robot, ctl])
@@ -220,9 +225,9 @@ def test_alignment_node_aligns_a_robot_bag_as_maxdt_align_does(graph, tmp_path):
     node = g.start("alignment", namespace="/al", label="alignment_robot", parameters={
         "target_bag": str(bag), "target_state_topic": "/robot/joint_states", "target_command_topic": "/robot/command",
         "joints": ["cart", "pole"], "scenario": "config/experiments/cp_to_cp.yaml", "output_topic": "/al/chi_s",
-        "policy_out": str(tmp_path / "node_policy.json"), "mapping_out": str(tmp_path / "node_mapping.npz"),
-        "exit_after": 1})
+        "policy_out": str(tmp_path / "node_policy.json"), "mapping_out": str(tmp_path / "node_mapping.npz")})
     g.wait_until(lambda: got, 120.0, "the mapping from the robot's bag", procs=[node])
+    node.send_signal(signal.SIGINT)
     assert node.proc.wait(timeout=30) == 0, node.log_text(3000)
     cli = InterStateMapping.load(tmp_path / "mapping.npz")
     assert np.array_equal(msg_to_mapping(got[-1]).chi_s, cli.chi_s)
