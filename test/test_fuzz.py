@@ -19,9 +19,20 @@ aligns valid traces (the core's mapping, exactly); the learner still waits and s
 refuses a wrong mapping; the recorder's bag reads back (``bag_info``, every message, ``read_traces``
 of the valid batch); each node's RSS grows by at most 20 MB on a second pass of the same fuzz.
 
-Size: ``MAXDT_FUZZ_MESSAGES`` (default 10000) messages over both passes; the default fits the
-normal suite (about 60-90 s on a loaded 2-core machine); e.g. ``MAXDT_FUZZ_MESSAGES=100000`` for a
-long run. ``MAXDT_FUZZ_SEED`` picks the inputs (default 19; a fresh clone may choose its own).
+Size: ``MAXDT_FUZZ_MESSAGES`` (default 2000) messages over the two passes, plus WARM_BIG rounds of
+10^6-value (8 MB) messages on every array input before them (DDS keeps a reader's history slots at
+the largest sample they held: warmed first, the passes measure the nodes, not those pools). The
+default runs in the normal suite: 57 s for this test at load 7 on the 2-core machine (106 s at
+load 17). ``MAXDT_FUZZ_MESSAGES=20000`` is the long run (measured: 20,210 messages in 80 s of
+fuzzing, 2,728 resets and 1,154 parameter sets answered, second-pass RSS growth <= 1.1 MB per node,
+lock-step round trip 1.13 ms before, 0.62 ms after). ``MAXDT_FUZZ_SEED`` picks the inputs (default
+19; a fresh clone may choose its own); ``MAXDT_FUZZ_PASSES`` (default 2) and ``MAXDT_FUZZ_DEBUG=1``
+(RSS per pass) help when memory is in question. The report (messages, RSS per node and pass,
+latencies, phase times) is printed and written to ``fuzz_report.json`` in the test's tmp dir.
+
+Not fuzzed here: a 0-byte serialized payload. Published from rclpy with these wheels it stalls
+the *publishing* writer (its later messages never arrive; other writers on the topic are not
+affected), which says nothing about the node receiving it.
 """
 
 from __future__ import annotations
@@ -64,7 +75,7 @@ MESSAGES = int(os.environ.get("MAXDT_FUZZ_MESSAGES", "2000"))
 SEED = int(os.environ.get("MAXDT_FUZZ_SEED", "19"))
 PER_EXAMPLE = 10  # messages per hypothesis example (one burst; larger ones overrun its buffer)
 RSS_SECOND_PASS_MB = 20.0
-WARM_BIG = 12  # > the depth of the nodes' command queues and of the fuzz recorder's (10)
+WARM_BIG = 6  # rounds of 10^6-value messages before the passes (the DDS slots they fill stay filled)
 
 U32, U64, I63 = 2**32 - 1, 2**64 - 1, 2**63
 SPECIAL = [math.nan, math.inf, -math.inf, 1e308, -1e308, -0.0, 0.0, 5e-324, 1.0, -2.5, 1e6]
@@ -592,8 +603,16 @@ def _run_pass(fz: FuzzGraph, examples: int) -> None:
 def test_fuzz_every_node_input(tmp_path):
     g = Graph(tmp_path / "logs")
     try:
+        phases, tp = {}, time.monotonic()
+
+        def phase(name):
+            nonlocal tp
+            phases[name] = round(time.monotonic() - tp, 1)
+            tp = time.monotonic()
+
         fz = FuzzGraph(g, tmp_path)
         fz.wait_ready()
+        phase("start-up")
         lat0 = lockstep_check(fz, episode=1000)
         # DDS keeps each reader's history slots at the largest sample they held (qos depth x the
         # largest message): fill the slots with the 8 MB messages first, so that the passes
@@ -604,6 +623,7 @@ def test_fuzz_every_node_input(tmp_path):
         if os.environ.get("MAXDT_FUZZ_DEBUG"):
             print("after warm-up: acked", acked, "latency ms", [lockstep_check(fz, episode=900 + i) * 1e3 for i in range(3)])
         rss0 = fz.rss_mb()
+        phase("warm-up")
         t0 = time.monotonic()
         passes = int(os.environ.get("MAXDT_FUZZ_PASSES", "2"))
         history = [rss0]
@@ -616,20 +636,24 @@ def test_fuzz_every_node_input(tmp_path):
         sent1 = fz.sent // passes
         rss1, rss2 = history[-2], history[-1]
         took = time.monotonic() - t0
+        phase("passes")
         quiescent(fz)
-        # the best of three (this machine is shared): each is a median of 30 round trips
-        tries = [lockstep_check(fz, episode=1001 + i) for i in range(3)]
+        # up to three tries (this machine is shared): each is a median of 30 round trips
+        tries = []
+        while len(tries) < 3 and (not tries or min(tries) > 2.0 * lat0 + 1e-3):
+            tries.append(lockstep_check(fz, episode=1001 + len(tries)))
         lat1 = min(tries)
         freerun_check(fz)
         alignment_check(fz, VALID_ITERATIONS + 1)
         learner_check(fz)
         fz.assert_alive()
+        phase("checks")
         grown = {k: rss2[k] - rss1[k] for k in rss2}
         report = {"messages": fz.sent, "first_pass": sent1, "seconds": round(took, 1),
                   "resets_answered": fz.resets_answered, "parameter_sets_answered": fz.params_answered,
                   "rss_mb_before": rss0, "rss_mb_after_pass_1": rss1, "rss_mb_after_pass_2": rss2,
                   "rss_mb_second_pass_growth": grown, "lockstep_median_rtt_ms": [lat0 * 1e3, lat1 * 1e3],
-                  "lockstep_after_tries_ms": [t * 1e3 for t in tries]}
+                  "lockstep_after_tries_ms": [t * 1e3 for t in tries], "phases_s": phases}
         print("fuzz report:", json.dumps(report, default=lambda x: round(x, 2)))
         (tmp_path / "fuzz_report.json").write_text(json.dumps(report, indent=1))
         assert fz.sent >= MESSAGES - PER_EXAMPLE
