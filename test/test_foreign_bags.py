@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("rosbags", reason="rosbags is not installed")
 
 from maxdt_ros.bags import BagError, BagWriter, make_qos, make_typestore  # noqa: E402
-from maxdt_ros.bags.foreign import StateMap, StateMapError, _mapped_policy, robot_traces  # noqa: E402
+from maxdt_ros.bags.foreign import StateMap, StateMapError, robot_traces  # noqa: E402
 from maxdt_ros.core.mapping import InterStateMapping  # noqa: E402
 from maxdt_ros.core.policy import LinearGaussianPolicy  # noqa: E402
 from maxdt_ros.core.policy_file import load_policy, save_policy  # noqa: E402
@@ -156,19 +156,6 @@ def test_state_maps_for_joint_state_and_imu():
         StateMap.for_task("joint_state", names, state_map=["cart", "cart.velocity", "pole.position", "pole.velocity"])
     with pytest.raises(StateMapError, match="need a state_map"):
         StateMap.for_task("imu", names)
-
-
-def test_mapped_policy_is_c_times_the_source_policy_of_chi_pinv():
-    rng = np.random.default_rng(0)
-    chi = rng.normal(size=(4, 4))
-    mp = InterStateMapping(chi, np.linalg.pinv(chi), np.eye(4), np.linalg.pinv(chi).T,
-                           source_offset=rng.normal(size=4), target_offset=rng.normal(size=4))
-    src = LinearGaussianPolicy(rng.normal(size=(5, 1)), 2.0)
-    C = np.array([[1.7]])
-    pol = _mapped_policy(src, mp, C, 0.5)
-    s_t = rng.normal(size=(6, 4))
-    np.testing.assert_allclose(pol.mean(s_t), src.mean(mp.to_source(s_t)) @ C.T, atol=1e-12)
-    assert pol.sigma.tolist() == [0.5] and pol.features == "state_bias"
 
 
 def test_policy_files_round_trip_and_name_bad_files(tmp_path):

@@ -654,39 +654,12 @@ def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: S
                        switches=tuple(int(x) for x in switches))
 
 
-def _mapped_policy(source_policy, mapping, action_map=None, sigma=None):
-    """The target policy a_T = C · π*_S(χ_S⁺ s_T) as a ``state_bias`` LinearGaussianPolicy.
-
-    A private stand-in for ``core.transfer.mapped_policy`` (being written; switch to it and delete
-    this once it exists). With π*_S(x) = K_S x + b_S (``state`` or ``state_bias`` features) and
-    χ_S⁺ with offsets, x = o_S + χ⁺ (s_T − o_T): a_T = C K_S χ⁺ s_T + C (K_S (o_S − χ⁺ o_T) + b_S).
-    ``action_map``: C (k_T × k_S); default the identity (equal action counts only).
-    """
-    from ..core.policy import LinearGaussianPolicy
-
-    m_s = mapping.source_dim
-    theta = np.asarray(source_policy.theta, dtype=np.float64)
-    if source_policy.features not in ("state", "state_bias") or theta.shape[0] < m_s:
-        raise ValueError(f"the source policy's features {source_policy.features!r} are not linear in the state")
-    K = theta[:m_s].T  # (k_S, m_S)
-    b = theta[m_s] if source_policy.features == "state_bias" else np.zeros(theta.shape[1])
-    k_s = K.shape[0]
-    C = np.eye(k_s) if action_map is None else np.asarray(action_map, dtype=np.float64)
-    if C.ndim != 2 or C.shape[1] != k_s:
-        raise ValueError(f"action map: expected shape (k_T, {k_s}), got {C.shape}")
-    P = np.asarray(mapping.chi_s_pinv)
-    gain = C @ K @ P  # (k_T, m_T)
-    bias = C @ (K @ (np.asarray(mapping.source_offset) - P @ np.asarray(mapping.target_offset)) + b)
-    sig = np.asarray(source_policy.sigma if sigma is None else sigma, dtype=np.float64)
-    sig = np.broadcast_to(sig if sig.size in (1, C.shape[0]) else sig[:1], (C.shape[0],))
-    return LinearGaussianPolicy(np.vstack([gain.T, bias[None, :]]), sig, "state_bias")
-
-
 def transfer_from_robot(source, source_system, source_policy, target: RobotTraces, target_system, cfg=None):
     """Lines 1-2 on a robot's traces, then the transferred policy a_T = C · π*_S(χ_S⁺ s_T):
     ``(mapping, policy)``. ``source``: core ``Traces`` (states and actions) of π*_S on the source
     task; C is the aligner's ``action_map`` where it reports one (``dynamics``), else the identity."""
     from ..core.align import Traces
+    from ..core.handover import mapped_policy
     from ..core.transfer import TransferConfig, learn_mapping
 
     cfg = cfg or TransferConfig()
@@ -700,7 +673,7 @@ def transfer_from_robot(source, source_system, source_policy, target: RobotTrace
         raise BagError(f"the aligner {mapping.metadata.get('aligner')!r} gives no action map, and the source "
                        f"has {source_system.action_dim} actions, the robot {target_system.action_dim}: use "
                        f"aligner dynamics")
-    policy = _mapped_policy(source_policy, mapping, C, cfg.sigma)
+    policy = mapped_policy(source_policy, mapping, C, cfg.sigma)
     mapping.metadata.update({"target_bag": target.path, "target_traces": target.n, "target_dt": target.dt,
                              "target_robot_seconds": target.duration, "target_used_seconds": target.used,
                              "target_cuts": dict(target.cuts), "target_state_map": target.state_map})
