@@ -396,8 +396,8 @@ class SimulatorNode(Node):
         """Refuse start states from which one step (no action, full action) is not finite: the
         batch would publish NaN from the first command on (lock-step) or stop ticking (free-run)."""
         with np.errstate(all="ignore"):
-            for a in (np.zeros((states.shape[0], self._k)), np.broadcast_to(self.system.action_limit,
-                                                                            (states.shape[0], self._k))):
+            full = np.where(np.isfinite(self.system.action_limit), self.system.action_limit, 0.0)  # (an inf limit)
+            for a in (np.zeros((states.shape[0], self._k)), np.broadcast_to(full, (states.shape[0], self._k))):
                 nxt = self.system.step_unchecked(states, a)
                 if not np.isfinite(nxt).all():
                     env = int(np.argwhere(~np.isfinite(nxt).all(axis=1))[0][0])
