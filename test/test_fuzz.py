@@ -339,7 +339,8 @@ class FuzzGraph:
         # order, and one slow 8 MB sample must not hold the fuzz's other messages back
         for name in ("ls_command", "al_source", "fr_command", "mapping"):
             p = self.pub[name]
-            self.pub["big_" + name] = node.create_publisher(p.msg_type, p.topic_name, BURST)
+            self.pub["big_" + name] = node.create_publisher(p.msg_type, p.topic_name, p.qos_profile)  # (same
+            # durability: a volatile writer never reaches the nodes' transient-local readers)
         from rcl_interfaces.srv import SetParameters
 
         deep = QoSProfile(depth=256, reliability=ReliabilityPolicy.RELIABLE)
