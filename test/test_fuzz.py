@@ -23,9 +23,10 @@ Size: ``MAXDT_FUZZ_MESSAGES`` (default 2000) messages over the two passes, plus 
 10^6-value (8 MB) messages on every array input before them (DDS keeps a reader's history slots at
 the largest sample they held: warmed first, the passes measure the nodes, not those pools). The
 default runs in the normal suite: 57 s for this test at load 7 on the 2-core machine (106 s at
-load 17). ``MAXDT_FUZZ_MESSAGES=20000`` is the long run (measured: 20,210 messages in 80 s of
-fuzzing, 2,728 resets and 1,154 parameter sets answered, second-pass RSS growth <= 1.1 MB per node,
-lock-step round trip 1.13 ms before, 0.62 ms after). ``MAXDT_FUZZ_SEED`` picks the inputs (default
+load 17; 38 s on a quieter moment). ``MAXDT_FUZZ_MESSAGES=20000`` is the long run (measured at
+0d83206: 20,180 messages in 67 s of passes after 30 messages of 8 MB, 2,722 resets and 1,154
+parameter sets answered, second-pass RSS growth <= 2.2 MB per node, lock-step round trip 0.62 ms
+before, 0.86 ms after; the recorder wrote 8,508 messages and refused 3,932 it could not read back). ``MAXDT_FUZZ_SEED`` picks the inputs (default
 19; a fresh clone may choose its own); ``MAXDT_FUZZ_PASSES`` (default 2) and ``MAXDT_FUZZ_DEBUG=1``
 (RSS per pass) help when memory is in question. The report (messages, RSS per node and pass,
 latencies, phase times) is printed and written to ``fuzz_report.json`` in the test's tmp dir.
