@@ -102,7 +102,9 @@ def test_a_killed_simulator_is_restarted_and_the_lost_rollout_repeated(two_runs)
     assert sorted(set(done)) == list(range(1, 2 * SOURCE_STAGE + 1))  # every iteration, repeated at most once
     assert res["nodes"]["source_learner"]["restarts"] == 1
     env = res["learners"]["target"]["envs"]  # (of the restarted learner)
-    assert set(env) == {"/target_sim/w0", "/target_sim/w1", "/source_sim"}
+    # resumed in the improvement phase, it needs no reflection: the source simulator is connected
+    # only when a reflection needs it (the learner's lazy source environment)
+    assert set(env) == {"/target_sim/w0", "/target_sim/w1"}
     its = [d for d in res["progress"]["target"] if d["phase"] == "target"]
     assert [d["iteration"] for d in its] == list(range(1, ITERATIONS + 1))  # each once, in order
     rec = res["recoveries"]  # kept across the learner's restart (in its checkpoint)
