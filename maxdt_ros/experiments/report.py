@@ -43,7 +43,11 @@ NO_SOURCE = ("random", "zero", "budget_matched")
 
 
 def headline_table(res: dict) -> list[str]:
-    """One line per scenario: the default row against π*_S as it is and the best no-source row."""
+    """One line per scenario: the default row against π*_S as it is and the best no-source row.
+
+    "Episodes saved" is ``comparisons.<default>.vs_best_baseline``: per seed, the fewest episodes to
+    2·J* of the no-source rows (a row that never got there counts its budget, so where none got
+    there it is a lower bound and so is the saving) minus the default row's."""
     lines = ["| scenario | default row: episodes to 2·J* (reached) | its first policy: log₁₀ J/J*, success "
              "| source_as_is: log₁₀ J/J*, success | best no-source row: episodes to 2·J* (reached) "
              "| episodes saved (paired, mean ± 95 %; median) |", "|---|---|---|---|---|---|"]
@@ -54,8 +58,9 @@ def headline_table(res: dict) -> list[str]:
         r = s["rows"][d]
         e2 = r["episodes_to_2x"]
         base = [b for b in NO_SOURCE if b in s["rows"]]
-        best = min(base, key=lambda b: (s["rows"][b]["episodes_to_2x"]["median"],
-                                        -s["rows"][b]["episodes_to_2x"]["reached"])) if base else None
+        # shown: the no-source row that reached 2·J* in the most seeds, then the fewest episodes
+        best = min(base, key=lambda b: (-s["rows"][b]["episodes_to_2x"]["reached"],
+                                        s["rows"][b]["episodes_to_2x"]["median"])) if base else None
         sa = s["rows"].get("source_as_is")
         sa_text = (f"{sa['log_cost_ratio']['start']['mean']:.2f}, {sa['success_rate']['start']['mean']:.2f}"
                    if sa else "– (other dims)")
@@ -64,7 +69,8 @@ def headline_table(res: dict) -> list[str]:
         lines.append(
             f"| {name} | {e2['median']:.0f} ({e2['reached']}/{e2['n']}) | "
             f"{r['log_cost_ratio']['start']['mean']:.2f}, {r['success_rate']['start']['mean']:.2f} | {sa_text} | "
-            + (f"`{best}` {be['median']:.0f} ({be['reached']}/{be['n']})" if best else "–") + " | "
+            + ((f"`{best}` {be['median']:.0f} ({be['reached']}/{be['n']})" if be["reached"] else
+                "none within its budget") if best else "–") + " | "
             + (f"{_pm(vb, '{:.0f}')}; {vb['median']:.0f}" if vb and vb.get("n") else "–") + " |")
     return lines
 
