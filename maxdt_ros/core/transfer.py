@@ -123,7 +123,7 @@ class TransferConfig:
         Other starts (of ``INIT_STARTS``) to compare with θ_T⁽⁰⁾ on the m line-3 start states,
         deterministically (m target episodes each, counted); the best is kept. E.g. ``[source]``
         keeps π*_S where it already works better than the mapped policy (skipped, as ``None``,
-        where the tasks' dims differ).
+        where the tasks' dims differ; with no candidate left nothing is evaluated or spent).
     fit_ridge : float
         Relative ridge of ``fit`` (:func:`~maxdt_ros.core.handover.fit_policy`).
     trace_policy : {"random", "zero"}
@@ -499,19 +499,19 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
                                                     reflected=ref_states)
         episodes["line8"] = len(hist.mean_returns) * cfg.m * cfg.init_repeats
     theta0, selection = start, {}
-    if cfg.candidates:
+    # π*_S as it is is no candidate between tasks of other dims (recorded as None)
+    usable = [c for c in cfg.candidates if c != "source" or source_policy.theta.shape == random_policy.theta.shape]
+    selection.update({c: None for c in cfg.candidates if c not in usable})
+    if usable:
         starts = tsys.check_states(start_states)
-        selection[method if method != "none" else cfg.init_start] = evaluate(target_env, theta0, starts)
-        best = selection[next(iter(selection))]
-        for name in cfg.candidates:
-            if name == "source" and source_policy.theta.shape != random_policy.theta.shape:
-                selection[name] = None  # tasks of other dims: π*_S cannot run on the target as it is
-                continue
+        first = method if method != "none" else cfg.init_start
+        best = selection[first] = evaluate(target_env, theta0, starts)
+        for name in usable:
             pol = start_policy(name, cfg, tsys, random_policy, **kw)
             selection[name] = j = evaluate(target_env, pol, starts)
             if j > best:
                 theta0, best = pol, j
-        episodes["select"] = sum(v is not None for v in selection.values()) * len(starts)
+        episodes["select"] = (1 + len(usable)) * len(starts)
     return theta0, hist, ref_states, episodes, selection
 
 
