@@ -237,8 +237,17 @@ def check_parameters(node) -> None:
     the last ``declare_parameter``, so a node refusing a parameter has not yet said it started."""
     if parameters_checked(node):
         return
-    refuse_undeclared(node)
-    refuse_sim_time(node)
+    try:
+        refuse_undeclared(node)
+        refuse_sim_time(node)
+    except ParameterError:
+        # the refusal leaves the node half-built (its constructor raises): destroy its handles now,
+        # while the context lives, not in a collection after rclpy.shutdown (one exit -11 seen)
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 - best effort: the refusal is what matters
+            pass
+        raise
     node._maxdt_parameters_checked = True
 
 

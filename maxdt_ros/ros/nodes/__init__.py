@@ -363,6 +363,11 @@ def _destroy(node) -> Exception | None:
             node.destroy_node()
         except Exception:  # noqa: BLE001 - the context may already be gone
             pass
+    # a node whose constructor raised is unreachable but may sit in a reference cycle: collect it
+    # while the context lives, not at interpreter exit after the shutdown
+    import gc
+
+    gc.collect()
     try:
         rclpy.try_shutdown()
     except Exception:  # noqa: BLE001
