@@ -119,15 +119,7 @@ def test_dynamics_picks_a_well_conditioned_intertwiner_among_many():
     from maxdt_ros.core.align._linear import vec
     from maxdt_ros.core.align.dynamics import dynamics_objective
 
-    s_sys = make_system("quadrotor")
-    t_sys = make_system("quadrotor", params={"arm_length": 0.30, "mass": 0.65, "inertia_x": 0.00872,
-                                             "inertia_y": 0.00872, "inertia_z": 0.0157})
-    rng = np.random.default_rng(SEED)
-    pi = lqr_policy(s_sys, 0.3)
-    ro = sample_traces(InProcessEnv(s_sys), pi, 20, rng)
-    src = Traces(ro.states, ro.actions)
-    ro = sample_traces(InProcessEnv(t_sys), LinearGaussianPolicy.random(6, 4, 0.3, rng, 0.5), 10, rng, 25)
-    tgt = Traces(ro.states, ro.actions)
+    s_sys, t_sys, pi, src, tgt = _qr_pair()
     ctx = AlignContext(source_system=s_sys, target_system=t_sys, source_policy=pi)
     obj = dynamics_objective(src, tgt, {}, ctx)
     lam_max = np.linalg.eigvalsh(obj["H"])[-1]
