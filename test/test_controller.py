@@ -61,17 +61,25 @@ class Rig:
     def status(self) -> dict | None:
         return self.g.latest_json(f"{self.ns}/controller/status")
 
-    def send_until_commanded(self, msg, what: str) -> list:
-        """Publish ``msg`` until a new command arrives (sensor-data QoS: the first may be lost)."""
+    def send_until_commanded(self, msg, what: str, expect=None) -> list:
+        """Publish ``msg`` until a new command arrives (sensor-data QoS: the first may be lost) and
+        return it. With ``expect``, until a new command equals it: repeats of an earlier state still
+        in the controller's queue are answered first, so the first new command may be theirs; a
+        timeout then names the commands seen instead."""
         n = len(self.commands)
 
         def got():
-            if len(self.commands) > n:
-                return self.commands[-1][1]
+            new = self.commands[n:]
+            if new and (expect is None or np.allclose(new[-1][1], expect, rtol=1e-6, atol=1e-9)):
+                return new[-1][1]
             self.state_pub.publish(msg)
             return None
 
-        return self.g.wait_until(got, 10.0, what, procs=[self.proc])
+        try:
+            return self.g.wait_until(got, 10.0, what, procs=[self.proc])
+        except pytest.fail.Exception:
+            seen = sorted({tuple(a) for _, a in self.commands[n:]})
+            pytest.fail(f"{what}: expected {expect}, the controller commanded only {seen[:10]}")
 
 
 def test_commands_are_the_saturated_policy_mean_with_joints_by_name(graph, tmp_path):
@@ -80,10 +88,9 @@ def test_commands_are_the_saturated_policy_mean_with_joints_by_name(graph, tmp_p
     # joints in the message's order pole, cart; the map is by name
     a = rig.send_until_commanded(_joint_state(0.1, -0.2, 0.05, 0.1), "a command")
     assert a == pytest.approx([0.1 - 0.4 + 0.5 + 0.3 + 0.5])
-    a = rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0, order=("cart", "pole")), "a command (other order)")
-    assert a == pytest.approx([0.5])
-    a = rig.send_until_commanded(_joint_state(0.0, 0.0, 1.0, 0.0), "a saturated command")
-    assert a == [5.0]
+    rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0, order=("cart", "pole")), "a command (other order)",
+                             expect=[0.5])
+    rig.send_until_commanded(_joint_state(0.0, 0.0, 1.0, 0.0), "a saturated command", expect=[5.0])
     st = g.wait_json("/c1/controller/status", lambda d: d["commands"] >= 3)
     assert st["refused_states"] == 0 and st["latency_p99_ms"] is not None
     # /diagnostics carries the same as one status
@@ -151,7 +158,7 @@ def test_pause_run_and_stop_by_parameter(graph, tmp_path):
         g.spin(0.05)
     assert rig.commands[-1][1] == [0.0] and len(rig.commands) == n, "paused: one zero command, then none"
     assert set_control("run").successful
-    assert rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0), "commands after run") == [0.5]
+    rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0), "commands after run", expect=[0.5])
     assert set_control("stop").successful
     assert rig.proc.proc.wait(timeout=15) == 0
     g.wait_until(lambda: rig.commands[-1][1] == [0.0], 5.0, "the zero command of stop", procs=[])
@@ -225,7 +232,7 @@ def test_a_policy_topic_of_the_wrong_shape_is_refused(graph, tmp_path):
     st = g.wait_json("/c11/controller/status", lambda d: d["refused_policies"] == 1)
     assert "refused" in st["last_error"] and st["state"] == "no_policy"
     pub.publish(policy_to_msg(LinearGaussianPolicy(THETA, 1.0), system="cart_pole", role="target"))
-    assert rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0), "a command from the topic's policy") == [0.5]
+    rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0), "a command from the topic's policy", expect=[0.5])
 
 
 def test_bench_controller_watchdog_within_two_state_periods():
