@@ -152,6 +152,8 @@ def test_pause_run_and_stop_by_parameter(graph, tmp_path):
     assert not bad.successful and "run, pause, stop" in bad.reason
     assert set_control("pause").successful
     g.wait_json("/c4/controller/status", lambda d: d["state"] == "paused")
+    # the pause's zero command and the status travel on two topics: either may arrive first
+    g.wait_until(lambda: rig.commands[-1][1] == [0.0], 5.0, "the zero command of pause", procs=[rig.proc])
     n = len(rig.commands)
     for _ in range(5):
         rig.state_pub.publish(_joint_state(0.0, 0.0, 0.1, 0.0))
