@@ -7,7 +7,8 @@ This process plays the robot: it publishes a cart-pole ``sensor_msgs/JointState`
 (``python -m maxdt_ros.ros.nodes.controller``, a subprocess on a domain of its own, localhost
 discovery) runs a cart-pole policy file with one command per state. Latency: from just before
 ``publish`` of a state to the arrival of the command answering it (one clock, this process).
-Watchdog: ``--stalls`` times, the robot stops publishing after a run of states; the delay from
+The controller's own share (take of the state to publish of the command, from its ``~/status``) is
+reported beside it as ``controller_take_to_publish_p99_ms``. Watchdog: ``--stalls`` times, the robot stops publishing after a run of states; the delay from
 its last state to the controller's zero command, in state periods (the goal: within 2).
 
 The last line is one JSON object: ``{"latency_p50_ms", "latency_p99_ms", "watchdog_periods_max", ...}``.
@@ -52,7 +53,7 @@ def main(argv=None) -> int:
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import Float64MultiArray, String
 
     from maxdt_ros.ros import qos
     from maxdt_ros.ros.process import NodeProcess, claim_domain, node_command, node_env
@@ -87,6 +88,23 @@ def main(argv=None) -> int:
         pub.publish(msg)
         return t
 
+    status_sub = node.create_subscription(String, "/controller/status", lambda m: None, qos.LATCHED,
+                                          callback_group=ManualCallbackGroup())
+    status_waiter = Waiter(ctx, subscriptions=[status_sub])
+
+    def controller_latency(n_commands: int) -> dict:
+        """The controller's own take -> publish percentiles (its ~/status), once it has counted
+        ``n_commands``: the share of the round trip that is the node's, not the middleware's."""
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            status_waiter.wait(0.2)
+            while (taken := status_sub.handle.take_message(String, False)) is not None:
+                st = json.loads(taken[0].data)
+                if st.get("commands", 0) >= n_commands:
+                    return {"controller_take_to_publish_p50_ms": st.get("latency_p50_ms"),
+                            "controller_take_to_publish_p99_ms": st.get("latency_p99_ms")}
+        return {"controller_take_to_publish_p50_ms": None, "controller_take_to_publish_p99_ms": None}
+
     try:
         deadline = time.monotonic() + 60.0
         i = 0
@@ -109,6 +127,7 @@ def main(argv=None) -> int:
                 lat.append(got[0][0] - t_pub)
             next_t += period
             time.sleep(max(next_t - time.perf_counter(), 0.0))
+        own = controller_latency(n)
         stalls = []
         for _ in range(args.stalls):
             t_last = None
@@ -131,7 +150,7 @@ def main(argv=None) -> int:
         out = {"rate_hz": args.rate, "watchdog_timeout": args.watchdog_timeout or "auto", "states": n, "answered": len(lat), "latency_p50_ms": float(np.percentile(lat_ms, 50)),
                "latency_p99_ms": float(np.percentile(lat_ms, 99)), "latency_max_ms": float(lat_ms.max()),
                "watchdog_periods": [round(x, 3) for x in stalls], "watchdog_periods_max": float(max(stalls)),
-               "watchdog_within_2_periods": bool(max(stalls) <= 2.0)}
+               "watchdog_within_2_periods": bool(max(stalls) <= 2.0), **own}
         print(f"latency state -> command at {args.rate:g} Hz: p50 {out['latency_p50_ms']:.3f} ms, p99 "
               f"{out['latency_p99_ms']:.3f} ms ({len(lat)} of {n} answered within a period); watchdog: zero "
               f"command {', '.join(f'{x:.2f}' for x in stalls)} state periods after the last state")
@@ -140,6 +159,7 @@ def main(argv=None) -> int:
     finally:
         ctl.stop()
         waiter.destroy()
+        status_waiter.destroy()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         claim.release()
