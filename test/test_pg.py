@@ -155,6 +155,50 @@ def test_lqr_gain_matches_independent_riccati_iteration():
     np.testing.assert_allclose(lqr(msd).K, K, rtol=1e-7)
 
 
+@pytest.mark.parametrize("name", ["cart_pole", "quadrotor"])
+def test_model_lqr_on_a_model_that_is_the_linearisation_is_the_tasks_lqr(name):
+    """Traces stepped by the discrete linearisation at the goal (s′ − g = A (s − g) + B (a − u_eq))
+    are fitted exactly by the Euler model, so model_lqr must give lqr's gain and equilibrium input,
+    and the policy must be lqr_policy's."""
+    from maxdt_ros.core.align import Traces
+    from maxdt_ros.core.align._linear import fit_dynamics
+    from maxdt_ros.core.lqr import model_lqr
+
+    system = make_system(name)
+    sol = lqr(system)
+    rng = np.random.default_rng(0)
+    n, h, m, k = 6, 40, system.state_dim, system.action_dim
+    s = np.empty((n, h + 1, m))
+    a = sol.u_eq + 0.1 * rng.standard_normal((n, h, k))
+    s[:, 0] = system.goal + 0.05 * rng.standard_normal((n, m))
+    for t in range(h):
+        s[:, t + 1] = system.goal + (s[:, t] - system.goal) @ sol.A.T + (a[:, t] - sol.u_eq) @ sol.B.T
+    model = fit_dynamics(Traces(s, a), _unclipped(system), ridge=0.0)
+    got = model_lqr(model.F, model.G, model.b, system)
+    np.testing.assert_allclose(got.K, sol.K, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(got.u_eq, sol.u_eq, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(lqr_policy(system, 1.0, solution=got).theta, lqr_policy(system, 1.0).theta,
+                               rtol=1e-6, atol=1e-8)
+
+
+def _unclipped(system):
+    """``system`` as fit_dynamics sees it, without action limits (the test's actions are unclipped)."""
+    class View:
+        dt, goal, action_limit = system.dt, system.goal, None
+    return View()
+
+
+def test_model_lqr_refuses_a_model_it_cannot_stabilise_and_one_of_the_wrong_shape():
+    from maxdt_ros.core.lqr import model_lqr
+
+    cp = make_system("cart_pole")
+    unstable = np.diag([1.0, 1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="no stabilising LQR for the fitted model"):
+        model_lqr(unstable, np.zeros((4, 1)), np.zeros(4), cp)
+    with pytest.raises(ValueError, match=r"F \(2, 2\).*4 states and 1 actions"):
+        model_lqr(np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), cp)
+
+
 def _msd_run(seed):
     msd = make_system("mass_spring_damper")
     env = InProcessEnv(msd)

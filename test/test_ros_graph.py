@@ -341,6 +341,7 @@ def test_graph_rows_are_checked_and_planned(tmp_path):
         return load_graph_experiment(str(f))
 
     for row, text in (("ideal", "has no graph path"), ("budget_matched", "has no graph path"),
+                      ("model_lqr", "has no graph path"),
                       ("nonsense", "unknown row")):
         with pytest.raises(ConfigError, match=text) as info:
             load(row=row)

@@ -168,8 +168,8 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
     mapping_rows = ("transfer", "mapped_dynamics", "mapped_oracle", "dynamics", "paper", "gw", "anchored", "oracle",
                     "ideal")
     for name, s in r0["scenarios"].items():
-        rows = ("random", "zero", "budget_matched", "control") + (("source_as_is",) if name == "sm_to_sm" else ()) \
-            + mapping_rows
+        rows = ("random", "zero", "budget_matched", "model_lqr", "control") + \
+            (("source_as_is",) if name == "sm_to_sm" else ()) + mapping_rows
         assert tuple(s["rows"]) == rows and s["default_aligner"] == "dynamics" and s["default_row"] == "transfer"
         for row in rows:
             r = s["rows"][row]
@@ -181,6 +181,7 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
         # episodes: the zero-shot rows spend the alignment traces only, source_as_is none
         n_t = 4  # the quick n_T
         assert s["rows"]["mapped_dynamics"]["start_episodes"] == n_t and s["rows"]["mapped_oracle"]["start_episodes"] == 0
+        assert s["rows"]["model_lqr"]["start_episodes"] == n_t  # the same alignment traces, no source
         if "source_as_is" in s["rows"]:
             assert s["rows"]["source_as_is"]["start_episodes"] == 0
             assert "vs_source_as_is" in s["comparisons"]["transfer"]

@@ -41,7 +41,7 @@ aligners:
 # same as any other, ~10 min of this 2-core machine per seed under load), so this scenario runs
 # the rows the judgement needs (the no-source rows, the control, the default transfer, the ideal)
 # on 4 seeds; `rows:` and `seeds:` here, or `maxdt experiments --seeds 10`, run more.
-rows: [random, zero, budget_matched, control, source_as_is, transfer, ideal]
+rows: [random, zero, budget_matched, model_lqr, control, source_as_is, transfer, ideal]
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 4
 quick:

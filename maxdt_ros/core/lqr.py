@@ -20,7 +20,7 @@ import scipy.linalg
 from .policy import LinearGaussianPolicy, feature_map
 from .systems import System
 
-__all__ = ["linearize", "equilibrium_input", "LQRSolution", "lqr", "lqr_policy"]
+__all__ = ["linearize", "equilibrium_input", "LQRSolution", "lqr", "model_lqr", "lqr_policy"]
 
 
 def equilibrium_input(system: System, tol: float = 1e-9, iterations: int = 20) -> np.ndarray:
@@ -97,9 +97,34 @@ def lqr(system: System) -> LQRSolution:
     return LQRSolution(K=K, P=P, A=A, B=B, u_eq=u_eq)
 
 
-def lqr_policy(system: System, sigma, features: str = "state_bias") -> LinearGaussianPolicy:
-    """The LQR controller as a linear-Gaussian policy θ* over ``features``."""
-    sol = lqr(system)
+def model_lqr(F: np.ndarray, G: np.ndarray, b: np.ndarray, system: System) -> LQRSolution:
+    """Discrete LQR for the task's Q, R on a fitted model ``ds/dt ≈ F s + G a + b``.
+
+    The model is stepped as it is fitted (:func:`~maxdt_ros.core.align._linear.fit_dynamics`
+    regresses ``(s′ − s)/dt``): ``A = I + dt F``, ``B = dt G``; the equilibrium input is the least
+    squares ``a`` with ``F g + G a + b = 0`` at the task's goal ``g``. ValueError when the model
+    is not stabilisable (no Riccati solution): the model-based baseline then has no policy.
+    """
+    F, G, b = (np.asarray(x, dtype=np.float64) for x in (F, G, b))
+    m = system.state_dim
+    if F.shape != (m, m) or G.shape != (m, system.action_dim) or b.shape != (m,):
+        raise ValueError(f"{system.name}: a model with F {F.shape}, G {G.shape}, b {b.shape} does not fit "
+                         f"{m} states and {system.action_dim} actions")
+    A, B = np.eye(m) + system.dt * F, system.dt * G
+    u_eq = -np.linalg.lstsq(G, F @ system.goal + b, rcond=None)[0]
+    try:
+        P = scipy.linalg.solve_discrete_are(A, B, system.Q, system.R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"{system.name}: no stabilising LQR for the fitted model ({exc})") from exc
+    K = np.linalg.solve(system.R + B.T @ P @ B, B.T @ P @ A)
+    return LQRSolution(K=K, P=P, A=A, B=B, u_eq=u_eq)
+
+
+def lqr_policy(system: System, sigma, features: str = "state_bias", solution: LQRSolution | None = None
+               ) -> LinearGaussianPolicy:
+    """The LQR controller as a linear-Gaussian policy θ* over ``features``: the task's own
+    (:func:`lqr`), or ``solution``'s (e.g. :func:`model_lqr`'s)."""
+    sol = lqr(system) if solution is None else solution
     K = sol.K
     if features == "state_bias":
         theta = np.vstack([-K.T, (K @ system.goal + sol.u_eq)[None, :]])

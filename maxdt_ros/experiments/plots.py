@@ -76,11 +76,13 @@ def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, fl
 LABELS = {"random": "PG from random θ", "zero": "PG from θ = 0", "budget_matched": "PG, budget-matched",
           "control": "control: Alg. 1 with χ_S = 0", "oracle": "Alg. 1, oracle mapping",
           "ideal": "ideal (target's own optimum)", "source_as_is": "π*_S as it is",
-          "transfer": "transfer (default row)", "paper": "paper: UMA + line 8", "mapped_oracle": "oracle, mapped π*_S"}
+          "transfer": "transfer (default row)", "paper": "paper: UMA + line 8", "mapped_oracle": "oracle, mapped π*_S",
+          "model_lqr": "no source: LQR on a model of the n_T traces"}
 STYLES = {"random": ":", "zero": ":", "budget_matched": "-.", "control": "--", "oracle": "-", "ideal": "-",
-          "source_as_is": "--", "transfer": "-", "paper": "-", "mapped_oracle": ":"}
+          "source_as_is": "--", "transfer": "-", "paper": "-", "mapped_oracle": ":", "model_lqr": "-."}
 #: the rows the figures draw (the tables have every row): the default, what needs no mapping, the paper, references
-PLOT_ROWS = ("zero", "budget_matched", "control", "source_as_is", "paper", "mapped_oracle", "ideal", "transfer")
+PLOT_ROWS = ("zero", "budget_matched", "model_lqr", "control", "source_as_is", "paper", "mapped_oracle", "ideal",
+             "transfer")
 
 
 def _label(row: str, default_aligner: str | None) -> str:

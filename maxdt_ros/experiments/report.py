@@ -42,15 +42,26 @@ def _scenario_table(name: str, s: dict) -> list[str]:
 NO_SOURCE = ("random", "zero", "budget_matched")
 
 
+def _model_cell(r: dict | None) -> str:
+    if not r:
+        return "–"
+    e2 = r["episodes_to_2x"]
+    return (f"{e2['median']:.0f} ({e2['reached']}/{e2['n']}); {r['log_cost_ratio']['start']['mean']:.2f}, "
+            f"{r['success_rate']['start']['mean']:.2f}")
+
+
 def headline_table(res: dict) -> list[str]:
     """One line per scenario: the default row against π*_S as it is and the best no-source row.
 
     "Episodes saved" is ``comparisons.<default>.vs_best_baseline``: per seed, the fewest episodes to
-    2·J* of the no-source rows (a row that never got there counts its budget, so where none got
-    there it is a lower bound and so is the saving) minus the default row's."""
+    2·J* of the no-source PG rows (a row that never got there counts its budget, so where none got
+    there it is a lower bound and so is the saving) minus the default row's. The last column is
+    the model-based row (no source, not PG): LQR on a model fitted to the same n_T target traces."""
     lines = ["| scenario | default row: episodes to 2·J* (reached) | its first policy: log₁₀ J/J*, success "
              "| source_as_is: log₁₀ J/J*, success | best no-source row: episodes to 2·J* (reached) "
-             "| episodes saved (paired, mean ± 95 %; median) |", "|---|---|---|---|---|---|"]
+             "| episodes saved (paired, mean ± 95 %; median) "
+             "| model_lqr (no source): episodes to 2·J* (reached); first policy log₁₀ J/J*, success |",
+             "|---|---|---|---|---|---|---|"]
     for name, s in res["scenarios"].items():
         d = s.get("default_row", "transfer")
         if d not in s["rows"]:
@@ -71,7 +82,8 @@ def headline_table(res: dict) -> list[str]:
             f"{r['log_cost_ratio']['start']['mean']:.2f}, {r['success_rate']['start']['mean']:.2f} | {sa_text} | "
             + ((f"`{best}` {be['median']:.0f} ({be['reached']}/{be['n']})" if be["reached"] else
                 "none within its budget") if best else "–") + " | "
-            + (f"{_pm(vb, '{:.0f}')}; {vb['median']:.0f}" if vb and vb.get("n") else "–") + " |")
+            + (f"{_pm(vb, '{:.0f}')}; {vb['median']:.0f}" if vb and vb.get("n") else "–") + " | "
+            + _model_cell(s["rows"].get("model_lqr")) + " |")
     return lines
 
 

@@ -23,7 +23,7 @@ from ..core.policy import LinearGaussianPolicy
 from ..core.systems import System, make_system
 from ..core.source_policy import SourcePolicySpec, train_source_policy
 from ..core.transfer import (DEFAULT_CURRICULA, TransferConfig, ideal_reflection, initial_policy, null_mapping,
-                             reference_mapping, rng_streams, run_maxdt, sample_traces, trace_points)
+                             reference_mapping, rng_streams, run_maxdt, sample_traces, trace_points, trace_policy)
 from ..core import metrics
 
 __all__ = [
@@ -34,9 +34,14 @@ __all__ = [
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "experiments"
 #: rows without a mapping (PG baselines; ``source_as_is`` where the two tasks have equal dims),
 #: then the reference rows; the transfer, mapped and aligner rows go between
-BASELINE_ROWS = ("random", "zero", "budget_matched", "control", "source_as_is")
+BASELINE_ROWS = ("random", "zero", "budget_matched", "model_lqr", "control", "source_as_is")
 #: the rows that use no source at all: the best of them per seed is what a transfer must beat
 NO_SOURCE_ROWS = ("random", "zero", "budget_matched")
+#: the model-based row: no source either, but not PG (LQR on a model fitted to the same target
+#: traces the default aligner sees); reported beside the best no-source row, not folded into it
+MODEL_ROW = "model_lqr"
+#: rows the node graph does not run (the baseline learner runs PG from random or zero θ)
+NO_GRAPH_ROWS = ("random", "zero", "budget_matched", MODEL_ROW, "ideal")
 REFERENCE_ROWS = ("oracle", "ideal")
 #: the default transfer row (README: "transfer"): the scenario's ``transfer`` block with the
 #: ``default`` overrides below (chosen on dev seeds and dev task variants, README "The default transfer")
@@ -375,6 +380,9 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
         rec["episodes"] = [0] + rec["episodes"]
         rec["curve"] = [j_random] + rec["curve"]
         return rec
+    if row == MODEL_ROW:
+        return _model_lqr_row(tenv, row_config(sc, cfg, DEFAULT_ROW), rngs, random_policy, j_random, eval_starts,
+                              tgt_states)
     kw: dict[str, Any] = {}
     base = row[len("mapped_"):] if row.startswith("mapped_") else row
     cfg = row_config(sc, cfg, row)
@@ -414,6 +422,35 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
             src = sample_traces(senv, pi_s, cfg.n_source, rng_streams(seed)["source_traces"], cfg.source_trace_horizon)
             rec["mapping"]["distance_to_oracle"] = metrics.scalar_distance(m.chi_s, ref.chi_s)
             rec["mapping"]["cross_procrustes"] = metrics.cross_domain_procrustes(m, ref, trace_points(src.states))
+    return rec
+
+
+def _model_lqr_row(tenv, cfg: TransferConfig, rngs, random_policy, j_random, eval_starts, tgt_states) -> dict:
+    """No source, no PG to start: the target's n_T alignment traces (the default row's: the same
+    trace policy and random stream, or the scenario's target bag), a linear model fitted to them as
+    the dynamics aligner fits its target model, the task's LQR on that model, then the improvement
+    phase. A model that cannot be stabilised is a failed row (ValueError)."""
+    from ..core.align._linear import fit_dynamics
+    from ..core.lqr import model_lqr
+
+    tsys = tenv.system
+    if tgt_states is not None:
+        traces = tgt_states if isinstance(tgt_states, Traces) else Traces(np.asarray(tgt_states))
+        spent = 0
+    else:
+        ro = sample_traces(tenv, trace_policy(cfg, tsys, random_policy), cfg.n_target, rngs["target_traces"],
+                           cfg.target_trace_horizon)
+        traces, spent = Traces(ro.states, ro.actions), cfg.n_target
+    if getattr(traces, "actions", None) is None:
+        raise ValueError("model_lqr needs the target traces' actions (the target bag has none)")
+    model = fit_dynamics(traces, tsys, region=2.0)
+    pol = lqr_policy(tsys, cfg.sigma, solution=model_lqr(model.F, model.G, model.b, tsys))
+    res = policy_gradient(tenv, pol, cfg.improve, rngs["improve"], eval_starts=eval_starts)
+    rec = _row_record(tenv, res.eval_returns, spent, cfg.improve.rollouts, eval_starts, pol, res.policy,
+                      {"model": {"rms": model.rms.tolist(), "cond": model.cond, "samples": model.samples}})
+    if spent > 0:
+        rec["episodes"] = [0] + rec["episodes"]
+        rec["curve"] = [j_random] + rec["curve"]
     return rec
 
 
@@ -486,6 +523,9 @@ def summarise(sc: Scenario, runs: list[dict]) -> dict:
             if best is not None:
                 # episodes to 2·J*: the best no-source row of each seed minus this row (> 0: saved)
                 c["vs_best_baseline"] = metrics.paired_ci(best, e2x_by_row[row])
+            if MODEL_ROW in rows:
+                # episodes to 2·J*: the model-based row minus this row (> 0: this row got there sooner)
+                c["vs_model_lqr"] = metrics.paired_ci(e2x_by_row[MODEL_ROW], e2x_by_row[row])
             if "source_as_is" in rows:
                 c["vs_source_as_is"] = metrics.paired_ci(lcr0[row], lcr0["source_as_is"])
             if "oracle" in rows:

@@ -54,10 +54,10 @@ def resolve_row(sc, row: str) -> GraphRow:
     if not row:
         return GraphRow("", cfg, "")
     base = row[len("mapped_"):] if row.startswith("mapped_") else row
-    if row in ("random", "zero", "budget_matched", "ideal") or (row.startswith("mapped_") and base in (
+    if row in suite.NO_GRAPH_ROWS or (row.startswith("mapped_") and base in (
             "control", "source_as_is", suite.DEFAULT_ROW, suite.PAPER_ROW, "ideal")):
         raise ValueError(f"row {row!r} has no graph path (the PG baselines are the baseline learner's: "
-                         f"baseline_init random | zero); graph rows: {', '.join(graph_rows(sc))}")
+                         f"baseline_init random | zero; model_lqr and ideal are in-process only); graph rows: {', '.join(graph_rows(sc))}")
     cfg = suite.row_config(sc, cfg, row)
     if base in ("control", "source_as_is"):
         return GraphRow(row, cfg, "control")
@@ -79,4 +79,6 @@ def resolve_row(sc, row: str) -> GraphRow:
 
 def graph_rows(sc) -> list[str]:
     """The rows of ``sc``'s table that a graph can run."""
-    return [r for r in sc.row_names() if r not in ("random", "zero", "budget_matched", "ideal")]
+    from ..experiments import suite
+
+    return [r for r in sc.row_names() if r not in suite.NO_GRAPH_ROWS]
