@@ -193,7 +193,7 @@ def test_model_lqr_refuses_a_model_it_cannot_stabilise_and_one_of_the_wrong_shap
 
     cp = make_system("cart_pole")
     unstable = np.diag([1.0, 1.0, 1.0, 1.0])
-    with pytest.raises(ValueError, match="no stabilising LQR for the fitted model"):
+    with pytest.raises(ValueError, match="no stabilising LQR solution for the fitted model"):
         model_lqr(unstable, np.zeros((4, 1)), np.zeros(4), cp)
     with pytest.raises(ValueError, match=r"F \(2, 2\).*4 states and 1 actions"):
         model_lqr(np.zeros((2, 2)), np.zeros((2, 1)), np.zeros(2), cp)

@@ -89,10 +89,14 @@ def lqr(system: System) -> LQRSolution:
     """Infinite-horizon discrete LQR for the task's Q, R, linearised at (goal, equilibrium input)."""
     u_eq = equilibrium_input(system)
     A, B = linearize(system, u=u_eq)
+    return _solve(A, B, u_eq, system, "at the goal")
+
+
+def _solve(A: np.ndarray, B: np.ndarray, u_eq: np.ndarray, system: System, what: str) -> LQRSolution:
     try:
         P = scipy.linalg.solve_discrete_are(A, B, system.Q, system.R)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ValueError(f"{system.name}: no stabilising LQR solution at the goal ({exc})") from exc
+        raise ValueError(f"{system.name}: no stabilising LQR solution {what} ({exc})") from exc
     K = np.linalg.solve(system.R + B.T @ P @ B, B.T @ P @ A)
     return LQRSolution(K=K, P=P, A=A, B=B, u_eq=u_eq)
 
@@ -112,12 +116,7 @@ def model_lqr(F: np.ndarray, G: np.ndarray, b: np.ndarray, system: System) -> LQ
                          f"{m} states and {system.action_dim} actions")
     A, B = np.eye(m) + system.dt * F, system.dt * G
     u_eq = -np.linalg.lstsq(G, F @ system.goal + b, rcond=None)[0]
-    try:
-        P = scipy.linalg.solve_discrete_are(A, B, system.Q, system.R)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ValueError(f"{system.name}: no stabilising LQR for the fitted model ({exc})") from exc
-    K = np.linalg.solve(system.R + B.T @ P @ B, B.T @ P @ A)
-    return LQRSolution(K=K, P=P, A=A, B=B, u_eq=u_eq)
+    return _solve(A, B, u_eq, system, "for the fitted model")
 
 
 def lqr_policy(system: System, sigma, features: str = "state_bias", solution: LQRSolution | None = None
