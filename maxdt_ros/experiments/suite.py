@@ -431,6 +431,7 @@ def _model_lqr_row(tenv, cfg: TransferConfig, rngs, random_policy, j_random, eva
     the dynamics aligner fits its target model, the task's LQR on that model, then the improvement
     phase. A model that cannot be stabilised is a failed row (ValueError)."""
     from ..core.align._linear import fit_dynamics
+    from ..core.align.dynamics import DEFAULTS
     from ..core.lqr import model_lqr
 
     tsys = tenv.system
@@ -443,7 +444,7 @@ def _model_lqr_row(tenv, cfg: TransferConfig, rngs, random_policy, j_random, eva
         traces, spent = Traces(ro.states, ro.actions), cfg.n_target
     if getattr(traces, "actions", None) is None:
         raise ValueError("model_lqr needs the target traces' actions (the target bag has none)")
-    model = fit_dynamics(traces, tsys, region=2.0)
+    model = fit_dynamics(traces, tsys, bias=DEFAULTS["bias"], ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
     pol = lqr_policy(tsys, cfg.sigma, solution=model_lqr(model.F, model.G, model.b, tsys))
     res = policy_gradient(tenv, pol, cfg.improve, rngs["improve"], eval_starts=eval_starts)
     rec = _row_record(tenv, res.eval_returns, spent, cfg.improve.rollouts, eval_starts, pol, res.policy,
