@@ -103,23 +103,28 @@ def test_traces_are_cut_at_resets_gaps_and_the_excitation_segment(tmp_path):
     assert 0 < later.n < tr.n and later.used <= 10.0 + 1e-9
 
 
+def _cart_pole_traces(bag, state="/robot/joint_states", command="/robot/command", joints=("cart", "pole"), **kw):
+    """``robot_traces`` of the test bag for the cart-pole task (joints cart, pole by default)."""
+    return robot_traces(bag, state, command, make_system("cart_pole"), joints=list(joints), **kw)
+
+
 def test_a_bag_without_the_command_topic_names_it(tmp_path):
     bag = tmp_path / "bag"
     write_robot_bag(bag, seconds=2.0, command_topic="/other/cmd")
     with pytest.raises(BagError, match=r"no command topic /robot/command in the bag \(topics: "
                                        r"/other/cmd \(std_msgs/msg/Float64MultiArray\), /robot/joint_states"):
-        robot_traces(bag, "/robot/joint_states", "/robot/command", make_system("cart_pole"), joints=["cart", "pole"])
+        _cart_pole_traces(bag)
     with pytest.raises(BagError, match=r"no state topic /robot/js in the bag"):
-        robot_traces(bag, "/robot/js", "/other/cmd", make_system("cart_pole"), joints=["cart", "pole"])
+        _cart_pole_traces(bag, "/robot/js", "/other/cmd")
     with pytest.raises(BagError, match=r"state topic /other/cmd is std_msgs/msg/Float64MultiArray, expected one of"):
-        robot_traces(bag, "/other/cmd", "/other/cmd", make_system("cart_pole"), joints=["cart", "pole"])
+        _cart_pole_traces(bag, "/other/cmd", "/other/cmd")
 
 
 def test_commands_of_the_wrong_length_are_named(tmp_path):
     bag = tmp_path / "bag"
     write_robot_bag(bag, seconds=2.0, command_len=2)
     with pytest.raises(BagError, match=r"command 0 on /robot/command has 2 values in data, the task takes k = 1"):
-        robot_traces(bag, "/robot/joint_states", "/robot/command", make_system("cart_pole"), joints=["cart", "pole"])
+        _cart_pole_traces(bag)
 
 
 def test_a_joint_state_without_a_named_joint_names_it(tmp_path):
@@ -127,9 +132,9 @@ def test_a_joint_state_without_a_named_joint_names_it(tmp_path):
     write_robot_bag(bag, seconds=1.0, drop_joint="pole")
     with pytest.raises(BagError, match=r"state message 0: JointState on /robot/joint_states has no joint 'pole' "
                                        r"\(state coordinate theta\); its joints: cart"):
-        robot_traces(bag, "/robot/joint_states", "/robot/command", make_system("cart_pole"), joints=["cart", "pole"])
+        _cart_pole_traces(bag)
     with pytest.raises(BagError, match=r"joints has 3 names, the task has 2 position coordinates \(x, theta\)"):
-        robot_traces(bag, "/robot/joint_states", "/robot/command", make_system("cart_pole"), joints=["a", "b", "c"])
+        _cart_pole_traces(bag, joints=["a", "b", "c"])
 
 
 def test_a_bag_too_short_to_align_says_how_much_is_needed(tmp_path):
@@ -138,7 +143,7 @@ def test_a_bag_too_short_to_align_says_how_much_is_needed(tmp_path):
     with pytest.raises(BagError, match=r"too short to align: 0.49 s of robot time on /robot/joint_states \(50 "
                                        r"states, 17 commands on /robot/command\) gave 0 traces of 25 steps of 0.02 s"
                                        r".* at least 2 traces \(1.00 s of uncut, commanded robot time\) are needed"):
-        robot_traces(bag, "/robot/joint_states", "/robot/command", make_system("cart_pole"), joints=["cart", "pole"])
+        _cart_pole_traces(bag)
 
 
 def test_state_maps_for_joint_state_and_imu():
