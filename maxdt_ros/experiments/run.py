@@ -81,7 +81,8 @@ def run_suite(names: list[str], *, seeds: int | None = None, quick: bool = False
         results["procrustes_study"] = studies.procrustes_study(out, quick=quick, jobs=jobs, log=log, seed=first_seed)
     results["wall_time"] = time.perf_counter() - t0
     results["throughput"] = _throughput(scenarios, runs, t_runs)
-    (out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=True))
+    # one line: indented, every per-seed θ and curve number took its own line (2.4 MB for the full suite)
+    (out / "results.json").write_text(json.dumps(results, allow_nan=True) + "\n")
     log(f"wrote {out / 'results.json'} in {results['wall_time']:.0f} s")
     return results
 
