@@ -218,26 +218,14 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     raise nothing (see _StopSignals); a ``close()`` that fails then makes the exit code 1.
 
     In a node process (``ros2 run``, ``python -m maxdt_ros.ros.nodes.<node>``) a segfault prints
-    every thread's Python stack (faulthandler), and once the node is closed and ROS shut down the
-    process exits without the interpreter's finalisation: rclpy objects finalised after the
-    shutdown have crashed a node that had already exited cleanly (−11 after "interrupted:
-    exiting", about once in a few hundred stops at load; not reproduced on demand).
+    every thread's Python stack into the node's log (faulthandler): a node has been seen to exit
+    −11 after "interrupted: exiting", about once in a few hundred stops at load, not reproduced
+    on demand.
     """
-    as_process = _launched_as_a_node()
-    if as_process:
+    if _launched_as_a_node():
         import faulthandler
 
         faulthandler.enable()
-    rc = _run_node(factory, args, prog=prog, help_text=help_text, deferred_signals=deferred_signals,
-                   stop_event=stop_event)
-    if as_process:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(rc)
-    return rc
-
-
-def _run_node(factory, args, *, prog, help_text, deferred_signals, stop_event) -> int:
     argv = sys.argv[1:] if args is None else list(args)
     ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
     plain = argv[: len(argv) - len(ros_args)]
