@@ -1,7 +1,7 @@
 """Robots this package did not write: a cart-pole and an attitude platform, as ROS 2 nodes.
 
-Written with rclpy, sensor_msgs and std_msgs only; this file must not import maxdt_ros (a test
-checks it). Each robot integrates its own few lines of physics at its own rate on its own clock
+Written with rclpy, sensor_msgs, std_msgs and the standard library only; this file must not import
+maxdt_ros (a test checks it). Each robot integrates its own few lines of physics at its own rate on its own clock
 (``header.stamp`` is robot time, which runs ``realtime_factor`` times faster than the wall), holds
 the last ``std_msgs/Float64MultiArray`` command it got (the ros2_control forward-command
 convention), resets itself when it falls or at the end of an episode (nobody can reset it by a
@@ -20,9 +20,11 @@ deviations as the command, 50 Hz by default.
 
 from __future__ import annotations
 
+import faulthandler
 import json
 import math
 import random
+import signal
 import sys
 
 import rclpy
@@ -236,6 +238,7 @@ class Exciter(Node):
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     kind = argv[0] if argv and not argv[0].startswith("-") else "cart_pole"
+    faulthandler.register(signal.SIGUSR1)  # a test that finds this robot stuck asks where it is
     rclpy.init(args=argv)
     node = Exciter() if kind == "exciter" else Robot(kind)
     try:

@@ -663,12 +663,34 @@ def test_fuzz_every_node_input(tmp_path):
             assert mb <= RSS_SECOND_PASS_MB, f"{key}: RSS grew by {mb:.1f} MB on the second pass ({report})"
         assert lat1 <= 2.0 * lat0 + 1e-3, f"lock-step round trip {lat1 * 1e3:.2f} ms after, {lat0 * 1e3:.2f} before"
         # the recorder: a bag its own reader reads back, every message of it
+        from maxdt_ros import bags
+
         rec = fz.procs.pop("recorder")
+
+        seen_flush = {"mtime": None}
+
+        def final_flushed() -> bool:
+            # a stop drains only what DDS has delivered, and the recorder can still be behind the
+            # fuzz's bursts (a CI run stopped it first and the bag lacked these traces): wait until
+            # a flush holds them (a flushed bag reads back while it is being written); read the
+            # bag again only after a flush has rewritten its metadata
+            meta = fz.bag / "metadata.yaml"
+            mtime = meta.stat().st_mtime_ns if meta.exists() else None
+            if mtime is None or mtime == seen_flush["mtime"]:
+                return False
+            seen_flush["mtime"] = mtime
+            try:
+                return bags.read_traces(fz.bag, role="fz_final").n == 10
+            except bags.BagError:  # not these traces yet: the next flush
+                return False
+            except OSError:  # a storage file renamed under the reader: read again
+                seen_flush["mtime"] = None
+                return False
+
+        g.wait_until(final_flushed, 120, "the recorder to flush the alignment check's traces", procs=[rec])
         rec.send_signal(signal.SIGINT)
         assert rec.proc.wait(timeout=60) == 0, rec.log_text(3000)
         rec.close_log()
-        from maxdt_ros import bags
-
         info = bags.bag_info(fz.bag)
         assert info["messages"] > 0
         assert sum(1 for _ in bags.iter_messages(fz.bag)) == info["messages"]

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import re
 import shlex
-import signal
 import subprocess
 import sys
 
@@ -22,7 +21,7 @@ pytest.importorskip("rosbags", reason="rosbags is not installed")
 from ros_util import REPO, graph  # noqa: E402,F401  (fixture)
 
 from test_robot_transfer import (RTF, ROBOT, START_TIMEOUT, foreign_robots, lqr_policy_file,  # noqa: E402
-                                 robot_lqr_gain, run_controller, start_robot)
+                                 robot_lqr_gain, run_controller, start_robot, stop)
 
 ROBOT_SECONDS = 30.0
 
@@ -69,11 +68,7 @@ def test_readme_transfer_to_your_robot_within_2x_its_lqr(graph, tmp_path):
                                qos_profile_sensor_data)
     g.wait_until(lambda: len(stamps) > 1 and stamps[-1] - stamps[0] >= ROBOT_SECONDS,
                  START_TIMEOUT + ROBOT_SECONDS / RTF * 3, f"{ROBOT_SECONDS} s of robot time")
-    for p in (exc, rec, robot):
-        p.send_signal(signal.SIGINT)
-    assert rec.proc.wait(timeout=30) == 0, rec.log_text(3000)
-    for p in (exc, robot):
-        p.proc.wait(timeout=30)
+    stop([rec], [exc, robot])
     # 2. the README's maxdt align (effort), and the same bag from the command topic alone
     env = dict(g.env)  # the working tree's package first (the run is in tmp_path)
     proc = subprocess.run(align_cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)

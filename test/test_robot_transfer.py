@@ -15,7 +15,9 @@ from __future__ import annotations
 import ast
 import json
 import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +52,35 @@ def robot_lqr_gain(phys, dt: float) -> np.ndarray:
     Q, R = np.diag(phys.Q), np.diag(phys.R)
     P = scipy.linalg.solve_discrete_are(A, B, Q, R)
     return np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+
+
+def stop(ours: list, foreign: list, timeout: float = 30.0) -> None:
+    """SIGINT ``ours`` (the package's nodes) and ``foreign`` (robots, exciters) together. Ours must
+    exit 0 within ``timeout``. A foreign process that has not stopped by then is not this package's
+    failure: its Python stacks go into its log (SIGUSR1: faulthandler), it is killed, and a warning
+    carries the stacks (a CI run saw a robot still running 30 s after its SIGINT)."""
+    import warnings
+
+    for p in ours + foreign:
+        p.send_signal(signal.SIGINT)
+    for p in ours:
+        rc = p.proc.wait(timeout=timeout)
+        assert rc == 0, f"{p.name} exited {rc} on SIGINT:\n{p.log_text(3000)}"
+    for p in foreign:
+        try:
+            p.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGUSR1)
+            deadline = time.monotonic() + 5.0
+            while "most recent call first" not in p.log_text() and time.monotonic() < deadline:
+                try:
+                    p.proc.wait(timeout=0.1)
+                except subprocess.TimeoutExpired:
+                    pass
+            p.proc.kill()
+            p.proc.wait(timeout=timeout)
+            warnings.warn(f"{p.name} had not stopped {timeout:g} s after SIGINT: killed; its log's tail, stacks "
+                          f"included:\n{p.log_text(4000)}")
 
 
 def start_robot(g: Graph, kind: str, ns: str, label: str, rtf: float = RTF, **params):
@@ -97,11 +128,7 @@ def record(g: Graph, tmp_path: Path, kind: str, ns: str, state_topic: str, state
     g.wait_until(lambda: eps, START_TIMEOUT, "the excited robot's first episode")  # it moves
     g.wait_until(lambda: clock["t"] is not None and clock["t"] - clock["t0"] >= robot_seconds,
                  START_TIMEOUT + robot_seconds / RTF * 3, f"{robot_seconds} s of robot time")
-    for p in (exc, rec, robot):
-        p.send_signal(2)
-    assert rec.proc.wait(timeout=30) == 0, rec.log_text(3000)
-    for p in (exc, robot):
-        p.proc.wait(timeout=30)
+    stop([rec], [exc, robot])
     return bag
 
 
@@ -125,10 +152,7 @@ def run_controller(g: Graph, kind: str, ns: str, policy_file: Path | None, label
                  f"{episodes} episodes of {label}", procs=[robot, ctl])
     status = g.wait_until(lambda: (d := g.latest_json(topic)) is not None and d["commands"] > 0 and d, 10.0,
                           f"{topic} with commands", procs=[robot, ctl])
-    for p in (ctl, robot):
-        p.send_signal(2)
-    for p in (ctl, robot):
-        p.proc.wait(timeout=30)
+    stop([ctl], [robot])
     return eps[:episodes], status
 
 
@@ -146,7 +170,8 @@ def test_foreign_robots_use_no_maxdt_ros():
     mods = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     mods |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
     assert "maxdt_ros" not in mods and "maxdt_interfaces" not in mods
-    assert mods <= {"__future__", "json", "math", "random", "sys", "rclpy", "sensor_msgs", "std_msgs"}, mods
+    assert mods <= {"__future__", "faulthandler", "json", "math", "random", "signal", "sys", "rclpy", "sensor_msgs",
+                    "std_msgs"}, mods
 
 
 def _align(tmp_path: Path, bag: Path, config: str, state_topic: str, extra: list) -> tuple[Path, dict]:

@@ -217,10 +217,12 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     end it) and ``destroy_node()``. ``stop_event`` (a threading.Event): SIGINT/SIGTERM set it and
     raise nothing (see _StopSignals); a ``close()`` that fails then makes the exit code 1.
 
-    In a node process (``ros2 run``, ``python -m maxdt_ros.ros.nodes.<node>``) a segfault prints
-    every thread's Python stack into the node's log (faulthandler): a node has been seen to exit
-    −11 after "interrupted: exiting", about once in a few hundred stops at load, not reproduced
-    on demand.
+    Nodes that run a :class:`BackgroundSpin` thread use ``deferred_signals``: with rclpy's own
+    handlers a signal shuts the context down while that thread may still be inside rcl, and
+    simulators so stopped exited −11 after "interrupted: exiting" (about once in a few hundred
+    stops at load, never a learner, which already deferred). In a node process (``ros2 run``,
+    ``python -m maxdt_ros.ros.nodes.<node>``) a segfault prints every thread's Python stack into
+    the node's log (faulthandler).
     """
     if _launched_as_a_node():
         import faulthandler

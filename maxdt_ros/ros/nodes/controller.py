@@ -464,7 +464,8 @@ class ControllerNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(ControllerNode, args, prog="controller",
+    # deferred signals, as the simulator's (an orderly stop: the executor thread joined first)
+    return run_node(ControllerNode, args, prog="controller", deferred_signals=True,
                     help_text=lambda: help_text("controller", SUMMARY, PARAMETERS, EXTRA_HELP))
 
 

@@ -34,11 +34,13 @@ what they publish while they stop: the orchestrator sets 3 s, so that when it is
 its nodes get SIGTERM at once (PR_SET_PDEATHSIG), a learner's last batch still reaches the bag.
 
 Cost: each callback also takes whatever else its subscription already holds (up to
-``TAKE_BATCH``), and the loop runs ``rclpy.experimental.EventsExecutor`` where rclpy has it
-(``MAXDT_RECORDER_EXECUTOR=single`` selects ``SingleThreadedExecutor``): measured here, about 90 us
-of recorder CPU per paced 2 KB message (200 us with SingleThreadedExecutor) and over 12,000
-messages/s on bursts, before issue 19's read-back check: every message is decoded with the bag's
-own definitions (and a TrajectoryBatch / PolicyParameters checked as ``read_traces`` /
+``TAKE_BATCH``), and the loop runs ``SingleThreadedExecutor``, as every other node:
+measured here, about 200 us of recorder CPU per paced 2 KB message before issue 19's read-back
+check. ``MAXDT_RECORDER_EXECUTOR=events`` selects ``rclpy.experimental.EventsExecutor`` (about
+90 us, over 12,000 messages/s on bursts), the default until a recorder with it hung at start-up
+in test_root_namespace (never subscribed, ignored SIGINT and SIGTERM; once, not reproduced in the
+next runs) and it raised ``SystemError`` on raw callbacks with ``message_info``. Issue 19's
+read-back check: every message is decoded with the bag's own definitions (and a TrajectoryBatch / PolicyParameters checked as ``read_traces`` /
 ``read_policy`` do) before it is written, about 30 us more for a 2 KB StateBatch and 0.4 ms for a
 64 KB TrajectoryBatch (measured here); what does not read back is counted as ``unreadable``, not
 written. Memory: DDS keeps each subscription's ``qos_depth`` slots at the largest message they
@@ -387,7 +389,7 @@ class RecorderNode(Node):
         from rclpy.executors import SingleThreadedExecutor
 
         ex = SingleThreadedExecutor
-        if os.environ.get("MAXDT_RECORDER_EXECUTOR", "events") == "events":
+        if os.environ.get("MAXDT_RECORDER_EXECUTOR", "single") == "events":
             try:  # about half the CPU per message of SingleThreadedExecutor (measured, Kilted)
                 from rclpy.experimental import EventsExecutor as ex
             except ImportError:  # older rclpy

@@ -499,7 +499,7 @@ class SimulatorNode(Node):
         except ExternalShutdownException:
             raise
         except Exception:
-            # SIGINT shuts the context down under a wait or a take (rcl then raises RCLError):
+            # a context shut down under a wait or a take (rcl then raises RCLError):
             # that is the shutdown, not a failure of the node
             if not ok():
                 raise ExternalShutdownException() from None
@@ -550,8 +550,13 @@ class SimulatorNode(Node):
 
     def run(self) -> int:
         if self.mode == "freerun":
-            rclpy.spin(self)
-            return 0
+            from rclpy.executors import SingleThreadedExecutor
+
+            # (a bounded wait: the deferred SIGINT/SIGTERM handler runs when a wait returns)
+            self._freerun_executor = ex = SingleThreadedExecutor(context=self.context)
+            ex.add_node(self)
+            while True:
+                ex.spin_once(timeout_sec=0.25)
         self._spin = BackgroundSpin(self)
         self._hot_loop()
         return 0
@@ -560,10 +565,16 @@ class SimulatorNode(Node):
         if self._spin is not None:
             self._spin.stop()
             self._spin = None
+        ex, self._freerun_executor = getattr(self, "_freerun_executor", None), None
+        if ex is not None:
+            ex.shutdown(timeout_sec=1.0)
 
 
 def main(args=None) -> int:
-    return run_node(SimulatorNode, args, prog="simulator",
+    # deferred signals: SIGINT/SIGTERM end the loop in the main thread while the context lives, so
+    # the executor thread is joined before anything it uses is destroyed (rclpy's own handlers shut
+    # the context down at once under it: simulators exited -11 after "interrupted: exiting")
+    return run_node(SimulatorNode, args, prog="simulator", deferred_signals=True,
                     help_text=lambda: help_text("simulator", SUMMARY, PARAMETERS, EXTRA_HELP))
 
 
