@@ -449,3 +449,25 @@ def test_records_a_topic_with_the_type_its_publishers_publish(graph, tmp_path):
     assert g.node.count_subscribers("/mixed/command") == 1, rec.log_text()  # the probe's own
     assert "/mixed/command" not in rec.log_text()
     assert _stop(rec, signal.SIGINT) == 0, rec.log_text()
+
+
+def test_messages_are_stamped_when_they_arrived_in_topic_order():
+    """The bag time is the middleware's receive time (not when the recorder got to the message),
+    the node's clock where there is none or it lies in the future, and never earlier than the
+    topic's previous message."""
+    from types import SimpleNamespace
+
+    from maxdt_ros.ros.nodes.recorder import RecorderNode
+
+    now = {"ns": 5_000_000_000}
+    fake = SimpleNamespace(_last_stamp={},
+                           get_clock=lambda: SimpleNamespace(now=lambda: SimpleNamespace(nanoseconds=now["ns"])))
+    stamp = lambda topic, info: RecorderNode._stamp(fake, topic, info)  # noqa: E731
+    assert stamp("/a", {"received_timestamp": 4_000_000_000}) == 4_000_000_000  # arrived 1 s before it was taken
+    assert stamp("/b", {"received_timestamp": 0}) == now["ns"]  # none given
+    assert stamp("/c", {"received_timestamp": now["ns"] + 1}) == now["ns"]  # in the future
+    assert stamp("/d", None) == now["ns"]
+    assert stamp("/a", {"received_timestamp": 3_500_000_000}) == 4_000_000_000  # not before /a's previous one
+    assert stamp("/b", {"received_timestamp": 4_500_000_000}) == now["ns"]  # nor /b's
+    now["ns"] += 10
+    assert stamp("/a", {"received_timestamp": 4_900_000_000}) == 4_900_000_000

@@ -356,7 +356,8 @@ def read_robot_series(bag, state_topic: str, command_topic: str, state_map_args:
     S = np.asarray(states, dtype=np.float64)
     # the action of step i -> i+1: the last command received before state i+1
     bag_state_ns, bag_cmd_ns = np.asarray(bag_state), np.asarray(bag_cmd)
-    C = np.asarray(cmds)
+    order = np.argsort(bag_cmd_ns, kind="stable")  # (a bag's own order need not be its time order)
+    bag_cmd_ns, C = bag_cmd_ns[order], np.asarray(cmds)[order]
     j = np.searchsorted(bag_cmd_ns, bag_state_ns[1:], side="left") - 1
     A = np.where((j >= 0)[:, None], C[np.maximum(j, 0)], np.nan)
     return RobotSeries(t=t - t[0], states=S, actions=A, commands=len(cmds), path=str(p))

@@ -2,7 +2,7 @@
 
 Subscribes with ``raw=True`` and stores the CDR bytes exactly as they came off the wire (with
 these rclpy wheels ``serialize_message`` pads junk bytes, which strict readers reject: PLATFORM.md),
-stamped with the receive time (the node's clock). The bag is rosbag2 metadata version 9 with the
+stamped with the time it arrived (the middleware's receive time). The bag is rosbag2 metadata version 9 with the
 message definitions of every type stored in it (MCAP schemas ``ros2msg``; sqlite3
 ``message_definitions``), so any rosbag2 reader decodes it without this package.
 
@@ -49,6 +49,7 @@ held, so a recorder's memory is bounded by ``qos_depth`` x the largest message o
 
 from __future__ import annotations
 
+import functools
 import importlib
 import json
 import os
@@ -146,6 +147,7 @@ class RecorderNode(Node):
             raise ParameterError(f"parameter 'output' = {out!r}: {exc}") from None
         self._flushes = 0
         self.skipped: dict[str, int] = {}
+        self._last_stamp: dict[str, int] = {}  # topic -> the bag time of its last message (ns)
         self.unreadable: dict[str, int] = {}  # messages not written: the bag's reader could not read them
         self._digests: set | None = None
         if p["skip_copies"]:
@@ -226,7 +228,7 @@ class RecorderNode(Node):
         if not offered and topic not in self.transient:
             self._blind.add(topic)
         self.subscriptions_[topic] = self.create_subscription(
-            cls, topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+            cls, topic, functools.partial(self._on_message, topic), qos, raw=True)  # (data, info)
         self.wanted[topic] = msgtype
         self.get_logger().info(f"subscribed to {topic} ({msgtype}, {qos.reliability.name.lower()}, "
                                f"{qos.durability.name.lower()}, depth {qos.depth})")
@@ -309,8 +311,22 @@ class RecorderNode(Node):
 
     # ------------------------------------------------------------------ writing
 
-    def _on_message(self, topic: str, data: bytes) -> None:
-        self._record(topic, data)
+    def _stamp(self, topic: str, info) -> int:
+        """When the message arrived: the middleware's ``received_timestamp`` (system clock, ns),
+        not when this node got to it (a busy recorder takes a burst late, and a robot's state and
+        the command answering it would land in the bag in the wrong order); the node's clock now
+        where the middleware gives none, or one in the future. Never earlier than the topic's
+        previous message (a reliable reader delivers in order, but a resent sample can have
+        arrived after the ones it precedes): a reader sorting by time keeps the topic's order."""
+        now = self.get_clock().now().nanoseconds
+        t = int(info.get("received_timestamp", 0) or 0) if info else 0
+        t = t if 0 < t <= now else now
+        t = max(t, self._last_stamp.get(topic, 0))
+        self._last_stamp[topic] = t
+        return t
+
+    def _on_message(self, topic: str, data: bytes, info) -> None:  # (info required: rclpy then passes it)
+        self._record(topic, data, self._stamp(topic, info))
         # Fast path: take what else this subscription already holds (up to TAKE_BATCH) without
         # a round through the executor, which rebuilds its wait set per callback (measured:
         # about 2x the messages/s on bursts). Same call the executor makes; skipped if absent.
@@ -323,7 +339,7 @@ class RecorderNode(Node):
                 got = take(sub.msg_type, True)
             if got is None:
                 break
-            self._record(topic, got[0])
+            self._record(topic, got[0], self._stamp(topic, got[1]))
 
     def _is_copy(self, topic: str, data: bytes) -> bool:
         """skip_copies: True for a TrajectoryBatch already recorded (remembered otherwise)."""
@@ -361,7 +377,7 @@ class RecorderNode(Node):
             return False
         return True
 
-    def _record(self, topic: str, data: bytes) -> None:
+    def _record(self, topic: str, data: bytes, stamp_ns: int) -> None:
         self.received += 1
         if self._digests is not None and self.wanted.get(topic) == self._traj_type and self._is_copy(topic, data):
             return
@@ -370,7 +386,7 @@ class RecorderNode(Node):
         if not self._readable(topic, data):
             return
         flushed_before = len(self.writer.segments)
-        self.writer.write(topic, data, self.get_clock().now().nanoseconds)
+        self.writer.write(topic, data, stamp_ns)
         if len(self.writer.segments) != flushed_before:
             self._log_flush()
 
