@@ -2,8 +2,8 @@
 read from README.md itself, record a foreign cart-pole robot (test/foreign_robots.py: rclpy,
 sensor_msgs, std_msgs only) under random excitation, align from the bag and run the transferred
 policy with the controller; its closed-loop cost is within 2x the robot's own LQR (run by the same
-controller from the same start states) from <= 2 minutes of robot time. The same bag aligned from
-the command topic alone (no effort) is measured too and reported."""
+controller from the same start states) from <= 2 minutes of robot time; and so is the policy
+aligned from the same bag's command topic alone (no effort)."""
 
 from __future__ import annotations
 
@@ -107,3 +107,5 @@ def test_readme_transfer_to_your_robot_within_2x_its_lqr(graph, tmp_path):
     assert summary["robot_seconds"] <= 120.0
     assert report["falls"] == 0, report
     assert report["ratio"] <= 2.0, report
+    # from the command topic's timing alone (the recorder stamps by arrival): 1.01-1.10 in six runs
+    assert report["command_topic"]["falls"] == 0 and report["command_topic"]["ratio"] <= 2.0, report

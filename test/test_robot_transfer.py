@@ -218,8 +218,9 @@ def _transfer_and_compare(g: Graph, tmp_path: Path, *, kind: str, ns: str, state
 
 
 def test_imu_attitude_robot_record_align_control(graph, tmp_path):
-    """The Imu robot has no effort: its actions come from the command topic's timing. The ratio is
-    reported; the test asserts the pipeline runs end to end and the transferred policy does not fall."""
+    """The Imu robot has no effort: its actions come from the command topic's timing. Within 3x the
+    robot's LQR (1.50-1.79 in six runs with the recorder stamping by arrival; the old stamping by
+    processing time gave up to 5.1 on this machine, 10.8 at load), and it does not fall."""
     r = _transfer_and_compare(graph, tmp_path, kind="attitude", ns="/drone", state_topic="/drone/imu",
                               state_type="sensor_msgs/msg/Imu", config="config/experiments/qr_to_qr.yaml",
                               sigma=0.1, robot_seconds=30.0, rate=50.0, system="quadrotor",
@@ -227,6 +228,7 @@ def test_imu_attitude_robot_record_align_control(graph, tmp_path):
                               episode_seconds=1.0)
     assert r["command"]["robot_seconds"] <= 120.0 and r["command"]["traces"] >= 10, r
     assert r["command"]["falls"] == 0, r
+    assert r["command"]["ratio"] <= 3.0, r
 
 
 def test_alignment_node_aligns_a_robot_bag_as_maxdt_align_does(graph, tmp_path):
