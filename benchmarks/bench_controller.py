@@ -6,10 +6,13 @@ This process plays the robot: it publishes a cart-pole ``sensor_msgs/JointState`
 ``std_msgs/Float64MultiArray`` commands in a wait-set loop. The controller
 (``python -m maxdt_ros.ros.nodes.controller``, a subprocess on a domain of its own, localhost
 discovery) runs a cart-pole policy file with one command per state. Latency: from just before
-``publish`` of a state to the arrival of the command answering it (one clock, this process).
-The controller's own share (take of the state to publish of the command, from its ``~/status``) is
-reported beside it as ``controller_take_to_publish_p99_ms``. Watchdog: ``--stalls`` times, the robot stops publishing after a run of states; the delay from
-its last state to the controller's zero command, in state periods (the goal: within 2).
+``publish`` of a state to this process's take of the command answering it (one clock, this
+process). Beside it: ``arrival_latency_p99_ms``, from the state's publish to the command's arrival
+in this process's middleware (its ``received_timestamp``, system clock: this process's own wake-up
+left out), and the controller's own share (take of the state to publish of the command, from its
+``~/status``) as ``controller_take_to_publish_p99_ms``. Watchdog: ``--stalls`` times, the robot
+stops publishing after a run of states; the delay from its last state to the controller's zero
+command, in state periods (the goal: within 2).
 
 The last line is one JSON object: ``{"latency_p50_ms", "latency_p99_ms", "watchdog_periods_max", ...}``.
 
@@ -79,11 +82,14 @@ def main(argv=None) -> int:
     def take_all():
         out = []
         while (taken := sub.handle.take_message(Float64MultiArray, False)) is not None:
-            out.append((time.perf_counter(), list(taken[0].data)))
+            out.append((time.perf_counter(), list(taken[0].data), int(taken[1].get("received_timestamp", 0) or 0)))
         return out
+
+    sent_wall_ns = {}
 
     def send(i: int) -> float:
         msg.position = [0.01 * math.sin(0.05 * i), 0.001 * i % 0.2]
+        sent_wall_ns["last"] = time.time_ns()
         t = time.perf_counter()
         pub.publish(msg)
         return t
@@ -114,7 +120,7 @@ def main(argv=None) -> int:
             send(i)
             i += 1
             waiter.wait(0.05)
-        lat = []
+        lat, arrival = [], []
         n = int(args.seconds * args.rate)
         next_t = time.perf_counter()
         for j in range(n):
@@ -125,6 +131,8 @@ def main(argv=None) -> int:
                 got = take_all()
             if got:
                 lat.append(got[0][0] - t_pub)
+                if got[0][2] > 0:
+                    arrival.append((got[0][2] - sent_wall_ns["last"]) * 1e-9)
             next_t += period
             time.sleep(max(next_t - time.perf_counter(), 0.0))
         own = controller_latency(n)
@@ -141,7 +149,7 @@ def main(argv=None) -> int:
             end = t_last + 2.0
             while t_zero is None and time.perf_counter() < end:
                 waiter.wait(0.01)
-                for t, data in take_all():
+                for t, data, _ in take_all():
                     if all(v == 0.0 for v in data):
                         t_zero = t
                         break
@@ -151,6 +159,10 @@ def main(argv=None) -> int:
                "latency_p99_ms": float(np.percentile(lat_ms, 99)), "latency_max_ms": float(lat_ms.max()),
                "watchdog_periods": [round(x, 3) for x in stalls], "watchdog_periods_max": float(max(stalls)),
                "watchdog_within_2_periods": bool(max(stalls) <= 2.0), **own}
+        if arrival:  # without this process's own wake-up: the command's arrival in its middleware
+            arr_ms = np.asarray(arrival) * 1e3
+            out.update(arrival_latency_p50_ms=float(np.percentile(arr_ms, 50)),
+                       arrival_latency_p99_ms=float(np.percentile(arr_ms, 99)))
         print(f"latency state -> command at {args.rate:g} Hz: p50 {out['latency_p50_ms']:.3f} ms, p99 "
               f"{out['latency_p99_ms']:.3f} ms ({len(lat)} of {n} answered within a period); watchdog: zero "
               f"command {', '.join(f'{x:.2f}' for x in stalls)} state periods after the last state")
