@@ -1,10 +1,10 @@
 """Robots this package did not write: a cart-pole and an attitude platform, as ROS 2 nodes.
 
-Written with rclpy, sensor_msgs, std_msgs and the standard library only; this file must not import
-maxdt_ros (a test checks it). Each robot integrates its own few lines of physics at its own rate on its own clock
-(``header.stamp`` is robot time, which runs ``realtime_factor`` times faster than the wall), holds
-the last ``std_msgs/Float64MultiArray`` command it got (the ros2_control forward-command
-convention), resets itself when it falls or at the end of an episode (nobody can reset it by a
+Written with rclpy, sensor_msgs, std_msgs and the standard library only; this file must not
+import maxdt_ros (a test checks it). Each robot integrates its own few lines of physics at its own
+rate on its own clock (``header.stamp`` is robot time, which runs ``realtime_factor`` times faster
+than the wall), holds the last ``std_msgs/Float64MultiArray`` command it got (the ros2_control
+forward-command convention), resets itself when it falls or at the end of an episode (nobody can reset it by a
 service), and reports each episode's cost on ``episodes`` (std_msgs/String, JSON) with its own
 quadratic cost, so a test can compare any controller with the robot's own LQR.
 

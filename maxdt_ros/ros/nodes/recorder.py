@@ -2,9 +2,9 @@
 
 Subscribes with ``raw=True`` and stores the CDR bytes exactly as they came off the wire (with
 these rclpy wheels ``serialize_message`` pads junk bytes, which strict readers reject: PLATFORM.md),
-stamped with the time it arrived (the middleware's receive time). The bag is rosbag2 metadata version 9 with the
-message definitions of every type stored in it (MCAP schemas ``ros2msg``; sqlite3
-``message_definitions``), so any rosbag2 reader decodes it without this package.
+stamped with the time they arrived (the middleware's receive time). The bag is rosbag2 metadata
+version 9 with the message definitions of every type stored in it (MCAP schemas ``ros2msg``;
+sqlite3 ``message_definitions``), so any rosbag2 reader decodes it without this package.
 
 Topics: ``topics`` lists them (relative names resolve in the node's namespace); ``types`` gives
 their types in the same order, or, when omitted, each type is taken from the graph as soon as a
@@ -34,14 +34,14 @@ what they publish while they stop: the orchestrator sets 3 s, so that when it is
 its nodes get SIGTERM at once (PR_SET_PDEATHSIG), a learner's last batch still reaches the bag.
 
 Cost: each callback also takes whatever else its subscription already holds (up to
-``TAKE_BATCH``), and the loop runs ``SingleThreadedExecutor``, as every other node:
-measured here, about 200 us of recorder CPU per paced 2 KB message before issue 19's read-back
-check. ``MAXDT_RECORDER_EXECUTOR=events`` selects ``rclpy.experimental.EventsExecutor`` (about
-90 us, over 12,000 messages/s on bursts), the default until a recorder with it hung at start-up
-in test_root_namespace (never subscribed, ignored SIGINT and SIGTERM; once, not reproduced in the
-next runs) and it raised ``SystemError`` on raw callbacks with ``message_info``. Issue 19's
-read-back check: every message is decoded with the bag's own definitions (and a TrajectoryBatch / PolicyParameters checked as ``read_traces`` /
-``read_policy`` do) before it is written, about 30 us more for a 2 KB StateBatch and 0.4 ms for a
+``TAKE_BATCH``), and the loop runs ``SingleThreadedExecutor``, as every other node: measured
+here, about 200 us of recorder CPU per paced 2 KB message before issue 19's read-back check.
+``MAXDT_RECORDER_EXECUTOR=events`` selects ``rclpy.experimental.EventsExecutor`` (about 90 us,
+over 12,000 messages/s on bursts), the default until a recorder with it hung at start-up in
+test_root_namespace (never subscribed, ignored SIGINT and SIGTERM; once, not reproduced in the
+next runs) and it raised ``SystemError`` on raw callbacks with message info. Issue 19's read-back
+check: every message is decoded with the bag's own definitions (and a TrajectoryBatch /
+PolicyParameters checked as ``read_traces`` / ``read_policy`` do) before it is written, about 30 us more for a 2 KB StateBatch and 0.4 ms for a
 64 KB TrajectoryBatch (measured here); what does not read back is counted as ``unreadable``, not
 written. Memory: DDS keeps each subscription's ``qos_depth`` slots at the largest message they
 held, so a recorder's memory is bounded by ``qos_depth`` x the largest message of each topic.
