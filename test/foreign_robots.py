@@ -6,7 +6,8 @@ rate on its own clock (``header.stamp`` is robot time, which runs ``realtime_fac
 than the wall), holds the last ``std_msgs/Float64MultiArray`` command it got (the ros2_control
 forward-command convention), resets itself when it falls or at the end of an episode (nobody can reset it by a
 service), and reports each episode's cost on ``episodes`` (std_msgs/String, JSON) with its own
-quadratic cost, so a test can compare any controller with the robot's own LQR.
+quadratic cost, so a test can compare any controller with the robot's own LQR (and ``late``: the
+steps taken without a new command since the previous one).
 
     python test/foreign_robots.py cart_pole --ros-args -r __ns:=/robot -p realtime_factor:=4.0
     python test/foreign_robots.py attitude --ros-args -r __ns:=/drone
@@ -128,6 +129,7 @@ class Robot(Node):
         self.clock = 1000.0  # robot time, s (its own clock)
         self.episode = 0
         self.a = [0.0] * self.phys.k
+        self.fresh = False  # a command came since the last step
         self.started = not self.wait_for_command
         self._new_episode()
         if kind == "cart_pole":
@@ -143,7 +145,7 @@ class Robot(Node):
         rng = random.Random(self.seed * 100003 + self.episode)
         self.s = [rng.uniform(-w, w) for w in self.phys.spread]
         self.start = list(self.s)
-        self.cost, self.steps = 0.0, 0
+        self.cost, self.steps, self.late = 0.0, 0, 0
 
     def _on_command(self, msg) -> None:
         data = list(msg.data)
@@ -152,18 +154,22 @@ class Robot(Node):
                                     throttle_duration_sec=1.0)
             return
         self.a = [max(-lim, min(lim, v)) for v, lim in zip(data, self.phys.limit)]
-        self.started = True
+        self.started = self.fresh = True
 
     def _end_episode(self, fell: bool) -> None:
         self.ep_pub.publish(String(data=json.dumps({
             "episode": self.episode, "cost": self.cost / max(self.steps, 1), "steps": self.steps, "fell": fell,
-            "start": self.start, "time": self.clock})))
+            "late": self.late, "start": self.start, "time": self.clock})))
         self.episode += 1
         self._new_episode()
 
     def _tick(self) -> None:
         self.clock += self.dt
         if self.started:
+            # a step without a new command since the last one: the controller was late (a controller
+            # commanding on each state answers before the next step unless the machine stalls it)
+            self.late += not self.fresh
+            self.fresh = False
             s, a = self.s, self.a
             e = self.phys.task_state(s) if self.kind == "attitude" else s
             self.cost += sum(q * x * x for q, x in zip(self.phys.Q, e)) + sum(r * u * u for r, u in zip(self.phys.R, a))

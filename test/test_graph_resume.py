@@ -167,3 +167,40 @@ def test_across_the_crashes_no_rollout_is_lost_or_written_twice(resumed):
         assert sorted(set(tr.iterations.tolist())) == list(range(1, iterations + 1))
         assert np.all(np.diff(tr.iterations) >= 0)
         assert tr.duplicates == sum(len(c) - 1 for k, c in seen.items() if k[:2] == (topic, role))
+
+
+def test_an_interrupted_resume_of_a_finished_learner_keeps_its_results(resumed, tmp_path):
+    """A finished learner resumed (the orchestrator resumes every learner) and interrupted before
+    it has replayed anything still leaves its results file whole: a CI run's final results had
+    lost the baseline's 'improve', written over by such an interrupted resume."""
+    import shutil
+
+    import yaml
+    from ros_util import Graph, wait_for_log
+
+    run = resumed["dir"]
+    results, checkpoint = tmp_path / "baseline.json", tmp_path / "checkpoint.json"
+    shutil.copy(run / "learners" / "baseline.json", results)
+    shutil.copy(run / "checkpoints" / "baseline.json", checkpoint)
+    shutil.copy(run / "checkpoints" / "baseline.json.rollouts.npz", tmp_path / "checkpoint.json.rollouts.npz")
+    before = json.loads(results.read_text())
+    assert before["status"] == "done" and before["improve"]["thetas"], sorted(before)
+    params = yaml.safe_load((run / "params" / "baseline_learner.yaml").read_text())
+    (fqn, body), = params.items()
+    body["ros__parameters"].update(results_file=str(results), checkpoint_file=str(checkpoint), resume=True,
+                                   progress_subscribers=1, connect_timeout=120.0)  # waits: nobody follows it
+    f = tmp_path / "baseline_learner.yaml"
+    f.write_text(yaml.safe_dump(params))
+    g = Graph(tmp_path / "logs")
+    try:
+        p = g.start("learner", namespace=fqn.rsplit("/", 1)[0], params_file=f, label="resumed_baseline")
+        wait_for_log(p, "resuming from", 60)
+        p.send_signal(signal.SIGINT)
+        assert p.proc.wait(timeout=30) == 0, p.log_text(3000)
+    finally:
+        g.close()
+    after = json.loads(results.read_text())
+    assert after["status"] == "interrupted"
+    for key in ("improve", "source_policy", "theta0"):
+        if key in before:
+            assert after[key] == before[key], key

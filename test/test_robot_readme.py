@@ -88,17 +88,19 @@ def test_readme_transfer_to_your_robot_within_2x_its_lqr(graph, tmp_path):
     # wall clock at 1.5 periods (2.5 ms here) would fire at every stall and inject zero commands
     params = {"state_topic": "/robot/joint_states", "joints": ["cart", "pole"], "watchdog_timeout": 0.25}
     ctl_cmd = ctl_cmd + ["-p", "watchdog_timeout:=0.25"]
-    eps = run_controller(g, "cart_pole", "/robot", None, "readme", 4, params, command=ctl_cmd, cwd=tmp_path)[0]
+    eps, st = run_controller(g, "cart_pole", "/robot", None, "readme", 4, params, command=ctl_cmd, cwd=tmp_path)
     phys = foreign_robots.CartPolePhysics()
-    lqr = run_controller(g, "cart_pole", "/robot", lqr_policy_file(tmp_path, phys, 0.01, "cart_pole"), "lqr", 4,
-                         params)[0]
-    cmd_eps = run_controller(g, "cart_pole", "/robot", tmp_path / "policy_command.json", "command", 4, params)[0]
+    lqr, lqr_st = run_controller(g, "cart_pole", "/robot", lqr_policy_file(tmp_path, phys, 0.01, "cart_pole"), "lqr",
+                                 4, params)
+    cmd_eps, cmd_st = run_controller(g, "cart_pole", "/robot", tmp_path / "policy_command.json", "command", 4, params)
     assert [e["start"] for e in eps] == [e["start"] for e in lqr] == [e["start"] for e in cmd_eps]
     j, j_lqr, j_cmd = (float(np.mean([e["cost"] for e in x])) for x in (eps, lqr, cmd_eps))
     report = {"robot_seconds": summary["robot_seconds"], "traces": summary["traces"], "cuts": summary["cuts"],
               "cost": j, "lqr_cost": j_lqr, "ratio": j / j_lqr, "falls": sum(e["fell"] for e in eps),
               "gain": summary["gain"], "lqr_gain": (-robot_lqr_gain(phys, 0.01)).tolist(),
               "action_map": summary["action_map"],
+              "late_share": {"readme": st["late_share"], "lqr": lqr_st["late_share"], "command": cmd_st["late_share"]},
+              "runs": {"readme": st["runs"], "lqr": lqr_st["runs"], "command": cmd_st["runs"]},
               "command_topic": {"ratio": j_cmd / j_lqr, "falls": sum(e["fell"] for e in cmd_eps),
                                 "gain": summary_cmd["gain"], "command_delay": summary_cmd["command_delay"],
                                 "switches": summary_cmd["switches"]}}

@@ -132,10 +132,37 @@ def record(g: Graph, tmp_path: Path, kind: str, ns: str, state_topic: str, state
     return bag
 
 
+#: a closed-loop run whose robot took more than this share of its steps without a fresh command
+#: measured the loaded test machine, not the policy: it is run again (up to LATE_TRIES runs in all)
+LATE_SHARE = 0.02
+LATE_TRIES = 3
+
+
 def run_controller(g: Graph, kind: str, ns: str, policy_file: Path | None, label: str, episodes: int, extra: dict,
                    command: list | None = None, cwd=None):
     """Episode costs of ``policy_file`` on a fresh robot (seed 7: the same start states every time);
-    ``command``: the controller's command line instead (in the root namespace, run in ``cwd``)."""
+    ``command``: the controller's command line instead (in the root namespace, run in ``cwd``).
+    A run in which the controller was late on more than ``LATE_SHARE`` of the robot's steps (the
+    robot counts them: a CI run at load gave a near-LQR gain 12.7x the LQR's cost) is run again, up
+    to ``LATE_TRIES`` runs; the run with the fewest late steps is returned, its share in the status
+    (``late_share``, ``runs``)."""
+    best = None
+    for attempt in range(1, LATE_TRIES + 1):
+        eps, status = _run_controller_once(g, kind, ns, policy_file, f"{label}{'' if attempt == 1 else attempt}",
+                                           episodes, extra, command, cwd)
+        steps = sum(e["steps"] for e in eps)
+        share = sum(e.get("late", 0) for e in eps) / max(steps, 1)
+        status = dict(status, late_share=share, runs=attempt)
+        if best is None or share < best[1]["late_share"]:
+            best = (eps, status)
+        if share <= LATE_SHARE:
+            break
+        print(f"{label}: the controller was late on {share:.1%} of the robot's steps (run {attempt}): again")
+    return best[0], dict(best[1], runs=attempt)
+
+
+def _run_controller_once(g: Graph, kind: str, ns: str, policy_file: Path | None, label: str, episodes: int,
+                         extra: dict, command: list | None, cwd):
     eps = episodes_of(g, f"{ns}/episodes")
     # closed loop at half the recording's speed: at 4x the controller has 2.5 ms per robot step,
     # which a loaded 2-core machine does not always give (late commands, falls, in the LQR runs too)
@@ -195,9 +222,11 @@ def _transfer_and_compare(g: Graph, tmp_path: Path, *, kind: str, ns: str, state
     phys = foreign_robots.PHYSICS[kind]()
     bag = record(g, tmp_path, kind, ns, state_topic, state_type, phys.k, sigma, robot_seconds, episode_seconds)
     ctl = {"state_topic": state_topic, **controller_extra}
-    lqr, _ = run_controller(g, kind, ns, lqr_policy_file(tmp_path, phys, 1.0 / rate, system), "lqr", episodes, ctl)
+    lqr, lqr_st = run_controller(g, kind, ns, lqr_policy_file(tmp_path, phys, 1.0 / rate, system), "lqr", episodes,
+                                 ctl)
     j_lqr = float(np.mean([e["cost"] for e in lqr]))
     report = {"robot": kind, "lqr_cost": j_lqr, "lqr_falls": sum(e["fell"] for e in lqr),
+              "lqr_late_share": lqr_st["late_share"], "lqr_runs": lqr_st["runs"],
               "lqr_gain": (-robot_lqr_gain(phys, 1.0 / rate)).tolist()}
     for name, extra in variants.items():
         out = tmp_path / name
@@ -211,7 +240,8 @@ def _transfer_and_compare(g: Graph, tmp_path: Path, *, kind: str, ns: str, state
                         "command_delay": summary["command_delay"], "switches": summary["switches"], "cost": j,
                         "ratio": j / j_lqr, "falls": sum(e["fell"] for e in mine),
                         "action_map": summary["action_map"], "gain": summary["gain"],
-                        "controller_latency_p99_ms": st["latency_p99_ms"]}
+                        "controller_latency_p99_ms": st["latency_p99_ms"], "late_share": st["late_share"],
+                        "runs": st["runs"]}
     print(json.dumps(report))
     (tmp_path / "report.json").write_text(json.dumps(report))
     return report

@@ -158,6 +158,7 @@ class LearnerNode(Node):
         self.task = ROLES[self.role](self)  # what this role does (learner_roles); the target role subscribes here
         self._spin = None  # the executor thread of run()
         self._held = None  # an open critical section (publish, then checkpoint) of the tracking phase
+        self._kept_finished = False  # (see _keep_finished_results)
         self._publish_diagnostics()
         self.get_logger().info(f"role {self.role}, scenario {self.sc.name}{' (quick)' if p['quick'] else ''}, "
                                f"seed {p['seed']}, simulator{'s' if len(self.sim_namespaces) > 1 else ''} "
@@ -467,9 +468,13 @@ class LearnerNode(Node):
             for it, (mean, std) in enumerate(zip(h["mean_returns"], h["std_returns"])):
                 self._progress(phase, it + 1, totals[phase], mean, std, ev[it] if it < len(ev) else float("nan"))
 
-    def _replay_final(self, final: dict) -> None:
-        """Resumed after the work was done: the results as they were, the final messages again."""
-        self.get_logger().info("resume: this learner had finished; publishing its final policy and progress")
+    def _keep_finished_results(self) -> None:
+        """Resumed after the work was done: the results as its results file holds them (this run's
+        ``resumed_from`` and ``node`` on top), read once, so that whatever this run saves, even when
+        interrupted before it replays anything, keeps them."""
+        if self._kept_finished:
+            return
+        self._kept_finished = True
         try:
             prev = json.loads(Path(self.p["results_file"]).read_text()) if self.p["results_file"] else {}
         except (OSError, ValueError):
@@ -477,17 +482,26 @@ class LearnerNode(Node):
         keep = {k: self.results[k] for k in ("resumed_from", "node") if k in self.results}
         self.results.update({k: v for k, v in prev.items() if k not in ("status", "error", "wall_time")})
         self.results.update(keep)
+
+    def _replay_final(self, final: dict) -> None:
+        """Resumed after the work was done: the results as they were, the final messages again."""
+        self.get_logger().info("resume: this learner had finished; publishing its final policy and progress")
+        self._keep_finished_results()
         self._final(PGResult.from_checkpoint(final["result"]), final["phase"], final["total"], final["system"])
 
     # ------------------------------------------------------------- run
 
     def run(self) -> int:
         self._spin = BackgroundSpin(self)
+        final = self._ck["completed"].get("final")
+        if final is not None and self.role != "source":
+            # before anything can be interrupted: an interrupted resume saves its results, and a
+            # finished learner's results file must not lose them (a CI run: 'improve' was gone)
+            self._keep_finished_results()
         try:
             self._wait_for_followers()
             self._republish_progress()
             self._republish_last_rollouts()
-            final = self._ck["completed"].get("final")
             if final is not None and self.role != "source":
                 self._replay_final(final)
             else:
