@@ -152,9 +152,8 @@ def run_controller(g: Graph, kind: str, ns: str, policy_file: Path | None, label
                                            episodes, extra, command, cwd)
         steps = sum(e["steps"] for e in eps)
         share = sum(e.get("late", 0) for e in eps) / max(steps, 1)
-        status = dict(status, late_share=share, runs=attempt)
         if best is None or share < best[1]["late_share"]:
-            best = (eps, status)
+            best = (eps, dict(status, late_share=share))
         if share <= LATE_SHARE:
             break
         print(f"{label}: the controller was late on {share:.1%} of the robot's steps (run {attempt}): again")

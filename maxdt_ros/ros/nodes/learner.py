@@ -493,8 +493,8 @@ class LearnerNode(Node):
 
     def run(self) -> int:
         self._spin = BackgroundSpin(self)
-        final = self._ck["completed"].get("final")
-        if final is not None and self.role != "source":
+        final = self._ck["completed"].get("final") if self.role != "source" else None
+        if final is not None:
             # before anything can be interrupted: an interrupted resume saves its results, and a
             # finished learner's results file must not lose them (a CI run: 'improve' was gone)
             self._keep_finished_results()
@@ -502,7 +502,7 @@ class LearnerNode(Node):
             self._wait_for_followers()
             self._republish_progress()
             self._republish_last_rollouts()
-            if final is not None and self.role != "source":
+            if final is not None:
                 self._replay_final(final)
             else:
                 self.task.run()

@@ -182,6 +182,7 @@ class SimulatorNode(Node):
         self._diag_timer = self.create_timer(1.0 / p["diagnostics_rate"], self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._spin = None  # the executor thread of run()
+        self._freerun_executor = None  # run()'s executor in free-run mode
         self.get_logger().info(
             f"{sys_.name} ({', '.join(self._names)}), dt {sys_.dt:g} s, {self.mode}, batch {p['batch_size']}"
             + (f", observe {p['observe']}" if sys_.observation is not None else "")
@@ -564,7 +565,7 @@ class SimulatorNode(Node):
         if self._spin is not None:
             self._spin.stop()
             self._spin = None
-        ex, self._freerun_executor = getattr(self, "_freerun_executor", None), None
+        ex, self._freerun_executor = self._freerun_executor, None
         if ex is not None:
             ex.shutdown(timeout_sec=1.0)
 
