@@ -28,6 +28,7 @@ ROS_EXECUTABLES = {
     'learner': 'maxdt_ros.ros.nodes.learner:main',
     'recorder': 'maxdt_ros.ros.nodes.recorder:main',
     'controller': 'maxdt_ros.ros.nodes.controller:main',
+    'gym_simulator': 'maxdt_ros.ros.nodes.gym_simulator:main',
     'orchestrator': 'maxdt_ros.ros.orchestrator:main',
 }
 EXECUTABLES = {**CLI, **ROS_EXECUTABLES}
@@ -96,6 +97,8 @@ setup(
     packages=find_packages(include=[PACKAGE, PACKAGE + '.*']),
     data_files=data_files,
     install_requires=['setuptools', 'numpy', 'scipy', 'PyYAML'],
+    # gymnasium environments as tasks (maxdt_ros.core.gym_env): pip install '.[gym]'
+    extras_require={'gym': ['gymnasium>=1.0']},
     zip_safe=True,
     maintainer='maxdt_ros developers',
     maintainer_email='dev@example.com',

@@ -14,9 +14,17 @@ left out), and the controller's own share (take of the state to publish of the c
 stops publishing after a run of states; the delay from its last state to the controller's zero
 command, in state periods (the goal: within 2).
 
+False alarms (``--soak SECONDS``): instead, the robot publishes at ``--rate`` for that long (an
+absolute schedule, never waiting on the controller) while the controller runs its automatic
+watchdog (or ``--watchdog-timeout``); the JSON then holds the controller's ``stale`` count (each a
+false alarm: the robot never stopped), its final ``watchdog_timeout`` and the robot's own
+publication gaps (median, p99.9, max). ``--hogs N`` runs N busy-loop processes (at the bench's niceness)
+beside it for the load.
+
 The last line is one JSON object: ``{"latency_p50_ms", "latency_p99_ms", "watchdog_periods_max", ...}``.
 
     python benchmarks/bench_controller.py [--seconds 10] [--rate 100] [--stalls 5]
+    python benchmarks/bench_controller.py --soak 300 --rate 100 --hogs 4
 """
 
 from __future__ import annotations
@@ -50,7 +58,11 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="state messages per second")
     ap.add_argument("--stalls", type=int, default=5, help="watchdog trials")
     ap.add_argument("--watchdog-timeout", type=float, default=0.0, help="the controller's watchdog_timeout (0: its "
-                    "automatic one: 1.5 median state periods, at least 1.2 times their 99th percentile)")
+                    "automatic one: the largest of 0.2 s, 5 median state periods and 3 times their 99.9th "
+                    "percentile, at most 1 s)")
+    ap.add_argument("--soak", type=float, default=0.0, help="seconds of states at --rate, counting the "
+                    "controller's watchdog alarms (false alarms: the robot never stops)")
+    ap.add_argument("--hogs", type=int, default=0, help="busy-loop processes beside it (at this process's niceness)")
     args = ap.parse_args(argv)
 
     import rclpy
@@ -111,6 +123,18 @@ def main(argv=None) -> int:
                             "controller_take_to_publish_p99_ms": st.get("latency_p99_ms")}
         return {"controller_take_to_publish_p50_ms": None, "controller_take_to_publish_p99_ms": None}
 
+    import subprocess
+
+    hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(args.hogs)]  # at this niceness
+
+    def last_status(timeout: float = 10.0) -> dict:
+        deadline, st = time.monotonic() + timeout, None
+        while time.monotonic() < deadline and st is None:
+            status_waiter.wait(0.2)
+            while (taken := status_sub.handle.take_message(String, False)) is not None:
+                st = json.loads(taken[0].data)
+        return st or {}
+
     try:
         deadline = time.monotonic() + 60.0
         i = 0
@@ -120,6 +144,40 @@ def main(argv=None) -> int:
             send(i)
             i += 1
             waiter.wait(0.05)
+        if args.soak > 0:
+            gaps, t_prev = [], None
+            n = int(args.soak * args.rate)
+            next_t = time.perf_counter()
+            t_report = time.monotonic() + 30.0
+            for j in range(n):
+                next_t += period
+                time.sleep(max(next_t - time.perf_counter(), 0.0))
+                t = send(j)
+                if t_prev is not None:
+                    gaps.append(t - t_prev)
+                t_prev = t
+                take_all()
+                if time.monotonic() > t_report:
+                    t_report += 30.0
+                    print(f"soak: {j + 1} of {n} states", file=sys.stderr, flush=True)
+            while take_all():
+                pass
+            # the status after the last state (published at least once a second)
+            st = {}
+            end = time.monotonic() + 5.0
+            while time.monotonic() < end and st.get("states", 0) < n * 0.9:
+                st = last_status(2.0) or st
+            g = np.asarray(gaps) * 1e3
+            out = {"rate_hz": args.rate, "soak_s": args.soak, "hogs": args.hogs,
+                   "watchdog_timeout": args.watchdog_timeout or "auto", "states_sent": n,
+                   "controller_states": st.get("states"), "commands": st.get("commands"),
+                   "false_alarms": st.get("stale"), "final_watchdog_timeout_s": st.get("watchdog_timeout"),
+                   "robot_gap_median_ms": float(np.median(g)), "robot_gap_p999_ms": float(np.percentile(g, 99.9)),
+                   "robot_gap_max_ms": float(g.max()), "robot_gaps_over_50ms": int((g > 50).sum())}
+            print(f"soak {args.soak:g} s at {args.rate:g} Hz with {args.hogs} hogs: {out['false_alarms']} watchdog "
+                  f"alarms (timeout {out['final_watchdog_timeout_s']}); robot gaps max {out['robot_gap_max_ms']:.1f} ms")
+            print(json.dumps(out))
+            return 0
         lat, arrival = [], []
         n = int(args.seconds * args.rate)
         next_t = time.perf_counter()
@@ -169,6 +227,9 @@ def main(argv=None) -> int:
         print(json.dumps(out))
         return 0
     finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
         ctl.stop()
         waiter.destroy()
         status_waiter.destroy()

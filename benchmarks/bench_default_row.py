@@ -50,7 +50,20 @@ VARIANTS = {
                                                         "inertia_y": 0.015, "inertia_z": 0.027}}}),
     "3cp_to_3cp_long": ("3cp_to_3cp", {"target": {"params": {"link1_length": 0.7, "link2_length": 0.5,
                                                              "link3_length": 0.4}}}),
+    # the *_real scenarios at other bench levels and other noise seeds (the reported ones use noise_seed 0)
+    "cp_to_cp_real_delay2": ("cp_to_cp_real", {"target": {"actuation_delay": 2, "noise_seed": 1001}}),
+    "cp_to_cp_real_noisy": ("cp_to_cp_real", {"target": {"sensor_noise": [0.01, 0.01, 0.005, 0.01], "disturbance": 1.0,
+                                                         "noise_seed": 1002}}),
+    "cp_to_cp_real_lag": ("cp_to_cp_real", {"target": {"actuator_lag": 0.04, "disturbance": 0.2, "noise_seed": 1003}}),
+    "qr_to_qr_real_delay2": ("qr_to_qr_real", {"target": {"actuation_delay": 2, "actuator_lag": 0.04,
+                                                          "noise_seed": 1004}}),
+    "3cp_to_3cp_real_delay1": ("3cp_to_3cp_real", {"target": {"actuation_delay": 1, "disturbance": 0.5,
+                                                              "noise_seed": 1005}}),
+    "sm_to_cp_real_delay2": ("sm_to_cp_real", {"target": {"actuation_delay": 2, "sensor_noise": [0.01, 0.01, 0.005, 0.01],
+                                                          "noise_seed": 1006}}),
 }
+#: the dev variants of the bench conditions (benchmarks/bench_real.py measures them)
+REAL_VARIANTS = tuple(k for k, (base, _) in VARIANTS.items() if base.endswith("_real"))
 
 
 def _seeds(text: str) -> list[int]:
@@ -107,7 +120,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", default="sm_to_sm,cp_to_cp,qr_to_qr,3cp_to_3cp,sm_to_cp,cp_to_qr,"
                                            "cp_to_cp_remapped,qr_to_qr_remapped")
-    ap.add_argument("--variants", default=",".join(VARIANTS), help="dev task variants ('' for none)")
+    ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v not in REAL_VARIANTS),
+                    help="dev task variants ('' for none; the bench ones: " + ",".join(REAL_VARIANTS) + ")")
     ap.add_argument("--seeds", default="1000-1004")
     ap.add_argument("--candidates", default="mapped,mapped_source,mapped_source_random_traces,fit_source")
     args = ap.parse_args()

@@ -1,5 +1,5 @@
 # Simulator node for the sm_to_sm target task (config/experiments/sm_to_sm.yaml: a heavier,
-# stiffer, less damped mass-spring-damper). Used by the README's "Running the nodes" for
+# stiffer, less damped mass-spring-damper). Used by "Running the nodes" (docs/graph.md) for
 # /target_sim and /baseline_sim (the source simulator takes simulator_mass_spring_damper.yaml):
 #   ros2 run maxdt_ros simulator --ros-args --params-file <this> -r __ns:=/target_sim
 # A learner refuses a simulator whose parameters differ from its scenario's (SimulatorMismatch,

@@ -15,6 +15,9 @@ steps taken without a new command since the previous one).
 
 Cart-pole: joints ``cart`` (prismatic, m) and ``pole`` (revolute, rad, 0 upright), published in the
 order ``pole, cart`` (a JointState consumer must look joints up by name), 100 Hz by default.
+``hinge_zero`` / ``hinge_sign`` (default 0, 1): the hinge reports ``hinge_sign × θ + hinge_zero``
+wrapped to [-π, π) (``hinge_zero:=3.141592653589793 hinge_sign:=-1.0``: zero hanging, counted the
+other way, so upright reads ±π) and ``hinge_sign × θ_dot``.
 Attitude platform: sensor_msgs/Imu (orientation quaternion, body rates), four rotor-force
 deviations as the command, 50 Hz by default.
 """
@@ -125,6 +128,8 @@ class Robot(Node):
         self.seed = int(d("seed", 0).value)
         self.episode_seconds = float(d("episode_seconds", 0.0).value)  # 0: episodes end only by a fall
         self.wait_for_command = bool(d("wait_for_command", True).value)
+        self.hinge_zero = float(d("hinge_zero", 0.0).value)  # the hinge's reading with the pole upright
+        self.hinge_sign = float(d("hinge_sign", 1.0).value)
         self.dt = 1.0 / self.rate
         self.clock = 1000.0  # robot time, s (its own clock)
         self.episode = 0
@@ -188,8 +193,11 @@ class Robot(Node):
         if self.kind == "cart_pole":
             msg = JointState()
             msg.name = ["pole", "cart"]
-            msg.position = [s[2], s[0]]
-            msg.velocity = [s[3], s[1]]
+            hinge = self.hinge_sign * s[2]
+            if self.hinge_zero or self.hinge_sign != 1.0:
+                hinge = (hinge + self.hinge_zero + math.pi) % (2 * math.pi) - math.pi
+            msg.position = [hinge, s[0]]
+            msg.velocity = [self.hinge_sign * s[3], s[1]]
             msg.effort = [0.0, self.a[0]]
         else:
             msg = Imu()

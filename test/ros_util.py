@@ -64,7 +64,7 @@ class Graph:
         label = label or f"{executable}{namespace.replace('/', '_') if namespace else ''}"
         cmd = node_command(executable, params_file=params_file, namespace=namespace, name=name,
                            parameters=parameters, ros_args=ros_args)
-        proc = NodeProcess(label, cmd, env=self.env, log_path=self.log_dir / f"{label}.log")
+        proc = NodeProcess(label, cmd, env=self.env, log_path=self.log_dir / f"{label}.log", node=True)
         self.procs.append(proc)
         return proc
 

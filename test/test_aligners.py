@@ -305,6 +305,7 @@ def test_dynamics_action_map_is_the_one_of_the_returned_chi(pair, select):
     It used to be computed from the unit-norm whitened χ before the sign flip and the scale fix, with
     the action whitening undone the wrong way round (residual 0.19-2.31 on cp_to_cp dev seeds).
     """
+    from maxdt_ros.core.align._linear import scaled_pinv, start_std
     from maxdt_ros.core.align.dynamics import G_RCOND
 
     s_sys, t_sys, pi, src, tgt = pair()
@@ -314,7 +315,9 @@ def test_dynamics_action_map_is_the_one_of_the_returned_chi(pair, select):
     C = np.asarray(m.metadata["action_map"])
     Gs = np.asarray(m.metadata["source_model"]["G"])
     Gt = np.asarray(m.metadata["target_model"]["G"])
-    np.testing.assert_allclose(C, np.linalg.pinv(Gt, rcond=G_RCOND) @ m.chi_s @ Gs, rtol=1e-10, atol=1e-12)
+    # G_T⁺ in the target's own scales (start spread, action limit): unit-free (test_units.py)
+    Gp = scaled_pinv(Gt, start_std(tgt, t_sys), t_sys.action_limit, G_RCOND)
+    np.testing.assert_allclose(C, Gp @ m.chi_s @ Gs, rtol=1e-10, atol=1e-12)
     for key in ("F", "G", "b"):  # the fitted target model in raw units
         assert np.asarray(m.metadata["target_model"][key]).shape == {"F": (t_sys.state_dim,) * 2,
                                                                      "G": (t_sys.state_dim, t_sys.action_dim),

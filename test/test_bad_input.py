@@ -14,7 +14,7 @@ import pytest
 
 HERE = Path(__file__).resolve().parent
 
-#: (bad input, what happens, where tested) -- the README table "Bad input -> what happens"
+#: (bad input, what happens, where tested) -- the table of docs/bad_input.md (test_docs.py keeps it equal)
 BAD_INPUT = [
     ("command with NaN/inf actions (over `command`)",
      "simulator rejects it (`command rejected: non-finite action nan at env 0, action 0`), logs it, counts "
@@ -47,6 +47,18 @@ BAD_INPUT = [
      "pid N) exited with code 2: ... parameter 'dt' = -0.5`, exit 1",
      "test_systems.py::test_bad_parameters_are_rejected, test_ros_simulator.py::test_bad_parameters_exit_2_naming_"
      "the_parameter, test_ros_graph.py::test_orchestrator_names_the_node_that_failed"),
+    ("unknown parameter name (`-p sytem:=quadrotor`, a params file)",
+     "`parameter 'sytem': simulator has no such parameter; did you mean 'system'?`, exit 2 (every node)",
+     "test_first_hour_params.py::test_unknown_parameter_is_an_error_naming_the_closest"),
+    ("`use_sim_time: true`, at start-up or by `param set`",
+     "start-up: `parameter 'use_sim_time' = true: use_sim_time is not supported: ...`, exit 2; `param set`: refused "
+     "with that reason, the node keeps running on wall-clock time",
+     "test_first_hour_params.py::test_read_only_parameters_say_so_and_use_sim_time_is_refused"),
+    ("`param set` of a bad physical parameter (`params.mass -1`, a string) or of a read-only one",
+     "refused with the reason (`parameter 'params.mass': ... must be > 0, got -1.0`, `expected a number`, "
+     "read-only); the simulator keeps its task",
+     "test_first_hour_params.py::test_physical_parameters_change_at_run_time, "
+     "test_first_hour_params.py::test_read_only_parameters_say_so_and_use_sim_time_is_refused"),
     ("unknown system", "`unknown system 'four_link_cart_pole'; known: ...` (every name listed); simulator: "
      "`parameter 'system' = 'no_such_system': unknown system`, exit 2",
      "test_systems.py::test_unknown_system_lists_known_names, "
@@ -62,6 +74,27 @@ BAD_INPUT = [
      "test_ros_graph.py::test_orchestrator_rejects_a_bad_config"),
     ("`--resume` of a folder that is not a run", "`--resume DIR: not a run folder (no config.yaml)`, exit 2",
      "test_bad_input.py::test_resume_of_a_folder_that_is_not_a_run"),
+    ('a rate or period a timer cannot hold (`diagnostics_rate:=1e-12`, `realtime_factor:=1e-12`, '
+     '`flush_period:=1e12`)',
+     "one line naming the parameter, its value and the bounds (a timer's period from 1e-4 to 1e6 s; "
+     '`realtime_factor`: the period dt / factor), exit 2 (was a pybind11 TypeError, exit 1)',
+     'test_first_hour_params.py::test_a_rate_or_period_the_timer_cannot_hold_is_one_line_exit_2'),
+    ('an experiment or scenario file that is not UTF-8; an `--out` that cannot be created; a bad value in '
+     '`overrides`',
+     '`<file>: not UTF-8 text (byte 0xe9 at offset 32); save it as UTF-8`; `--out DIR: cannot create the '
+     'run folder: Not a directory (...)`; `<experiment file>: overrides.transfer.improve: iterations must '
+     'be an integer >= 0, got -3 (scenario sm_to_sm)`; one line, exit 2, starting with the program that '
+     'ran (`maxdt run:` or `orchestrator:`)',
+     'test_bad_input.py::test_a_non_utf8_experiment_file_and_an_out_that_cannot_be_made_are_one_line_exit_'
+     '2, test_bad_input.py::test_graph_experiment_file_errors_name_the_key_and_the_expected_type, '
+     'test_bad_input.py::test_the_orchestrators_errors_name_the_program_that_ran'),
+    ('SIGINT and SIGTERM, any number, in any order, at any moment (start-up, run, close)',
+     'every node and the orchestrator stop once and exit (0; the orchestrator 130), no traceback, bags, '
+     'results and checkpoints whole; no handler takes a lock (a second signal inside the first handler '
+     'deadlocked the recorder); `pytest -m signal_stress test/test_signals.py`: 200 bursts per node kind',
+     'test_signals.py::test_signal_bursts, '
+     'test_signals.py::test_the_recorders_stop_handler_re_entered_at_every_call_finishes, '
+     'test_signals.py::test_a_signal_while_the_recorders_stop_object_is_locked_sets_it'),
     ("alignment with too few points (core, and over `trajectories`)",
      "`aligner uma: only 2 distinct source states (for k = 4 neighbours) in the traces, needs at least 5` "
      "(`core.uma.align` itself: `X_source: needs at least k+1 = 5 points ...`); the alignment node logs "
@@ -102,8 +135,17 @@ BAD_INPUT = [
      'a learner that does not resume)`, exit 2',
      'test_node_cli.py::test_a_reloaded_learner_dump_does_not_reuse_the_old_runs_files'),
     ("a JointState without a joint the map names (controller, a robot's bag)",
-     "controller: `parameter 'joints' = ['cart', 'hinge'] does not fit this robot: JointState on /c9/robot/state has no joint 'hinge' (state coordinate theta); its joints: pole, cart`, exit 2; bag: `state message 0: JointState on /robot/joint_states has no joint 'pole' (state coordinate theta); its joints: cart`, `maxdt align` exits 2",
-     'test_controller.py::test_a_joint_state_without_a_named_joint_stops_the_controller, test_foreign_bags.py::test_a_joint_state_without_a_named_joint_names_it'),
+     "controller: refused and counted (`refused_by_reason.state_map` in `~/status`; `state refused: JointState on "
+     "/c9/robot/state has no joint 'hinge' (state coordinate theta); its joints: pole, cart`), no command from it, "
+     "node up (another publisher's subset of the joints is not fatal); only if no valid state comes within "
+     "`state_timeout` of start-up: `parameter 'joints' = ['cart', 'hinge'] does not fit this robot: no valid state "
+     "within 6 s, N refused: JointState on /c9/robot/state has no joint 'hinge' ...`, one zero command, exit 2; "
+     "bag: `state message 0: JointState on /robot/joint_states has no joint 'pole' (state coordinate theta); its "
+     "joints: cart`, `maxdt align` exits 2",
+     "test_controller.py::test_a_joint_state_without_a_named_joint_stops_the_controller, "
+     "test_controller_safety.py::test_states_that_lack_a_joint_or_overflow_are_refused_not_fatal, "
+     "test_controller_safety.py::test_a_bad_parameter_found_after_start_leaves_a_zero_command, "
+     "test_foreign_bags.py::test_a_joint_state_without_a_named_joint_names_it"),
     ("joints in another order than the task's coordinates",
      'not an error: joints are looked up by name (`x <- cart.position, ..., theta_dot <- pole.velocity`), live and in bags',
      'test_controller.py::test_commands_are_the_saturated_policy_mean_with_joints_by_name, test_foreign_bags.py::test_state_maps_for_joint_state_and_imu'),
@@ -179,11 +221,25 @@ def test_every_row_points_to_a_test_that_exists():
 
 
 def markdown_table() -> str:
-    rows = ["| Bad input | What happens | Tested in |", "|---|---|---|"]
+    """The table of docs/bad_input.md, as it stands there (``python test/test_bad_input.py`` prints it)."""
+    rows = ["| bad input | what happens | tested in |", "|---|---|---|"]
     for bad, what, where in BAD_INPUT:
-        tests = "<br>".join(f"`{r.strip()}`" for r in where.split(","))
+        tests = ", ".join(r.strip() for r in where.split(","))
         rows.append(f"| {bad} | {what} | {tests} |")
     return "\n".join(rows)
+
+
+def test_the_pages_table_is_this_table():
+    """docs/bad_input.md shows BAD_INPUT as it is (rows, wording and tests), so the page cannot drift
+    from what is tested."""
+    from doc_pages import page
+
+    lines = page("bad_input").splitlines()
+    i = lines.index("| bad input | what happens | tested in |")
+    j = i
+    while j < len(lines) and lines[j].startswith("|"):
+        j += 1
+    assert "\n".join(lines[i:j]) == markdown_table()
 
 
 # ------------------------------------------------------------------------------- experiment files
@@ -209,7 +265,11 @@ def markdown_table() -> str:
     ("name: x\nscenario: sm_to_sm\nrestarts: -1\n", "restarts: must be >= 0, got -1"),
     ("name: x\nscenario: sm_to_sm\ndiscovery_range: LAN\n", "discovery_range: expected LOCALHOST, SUBNET"),
     ("name: x\nscenario: no_such\n", "unknown scenario 'no_such'; known: "),
-    ("name: x\nscenario: sm_to_sm\noverrides: {transfer: {k: four}}\n", "transfer.k: expected int, got str 'four'"),
+    ("name: x\nscenario: sm_to_sm\noverrides: {transfer: {k: four}}\n",
+     "bad.yaml: overrides.transfer.k: expected int, got str 'four'"),
+    # a value the overrides made wrong: the experiment file and the override's key, not the scenario file
+    ("name: x\nscenario: sm_to_sm\noverrides: {transfer: {improve: {iterations: -3}}}\n",
+     "bad.yaml: overrides.transfer.improve: iterations must be an integer >= 0, got -3 (scenario sm_to_sm)"),
     ("scenario: sm_to_sm\n", "name: required key missing"),
 ])
 def test_graph_experiment_file_errors_name_the_key_and_the_expected_type(tmp_path, text, message):
@@ -222,6 +282,34 @@ def test_graph_experiment_file_errors_name_the_key_and_the_expected_type(tmp_pat
     assert rc == EXIT_CONFIG and run is None
     assert len(lines) == 1 and lines[0].startswith("maxdt run: error: ") and message in lines[0], lines
     assert not (tmp_path / "runs").exists()  # nothing was started or written
+
+
+def test_a_non_utf8_experiment_file_and_an_out_that_cannot_be_made_are_one_line_exit_2(tmp_path):
+    from maxdt_ros.ros.orchestrator import EXIT_CONFIG, run_experiment
+
+    path = tmp_path / "latin1.yaml"
+    path.write_bytes("name: x\nscenario: sm_to_sm\n# caf\u00e9\n".encode("latin-1"))
+    lines: list[str] = []
+    assert run_experiment(str(path), tmp_path / "runs", log=lines.append) == (EXIT_CONFIG, None)
+    assert lines == [f"maxdt run: error: {path}: not UTF-8 text (byte 0xe9 at offset 32); save it as UTF-8"]
+    (tmp_path / "a_file").write_text("")
+    lines.clear()
+    rc, run = run_experiment("tiny", tmp_path / "a_file" / "runs", log=lines.append, prog="orchestrator")
+    assert (rc, run) == (EXIT_CONFIG, None) and len(lines) == 1, lines
+    assert lines[0].startswith(f"orchestrator: error: --out {tmp_path / 'a_file' / 'runs'}: cannot create the run "
+                               f"folder: Not a directory"), lines
+
+
+@pytest.mark.parametrize("argv, prog", [(["-m", "maxdt_ros.cli", "run"], "maxdt run"),
+                                        (["-m", "maxdt_ros.ros.orchestrator"], "orchestrator")])
+def test_the_orchestrators_errors_name_the_program_that_ran(tmp_path, argv, prog):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, *argv, str(tmp_path / "none.yaml")], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2
+    assert out.stdout.strip() == f"{prog}: error: {tmp_path / 'none.yaml'}: no such graph experiment file", out
 
 
 def test_resume_of_a_folder_that_is_not_a_run(tmp_path):
@@ -320,5 +408,5 @@ def test_a_checkpoint_of_another_run_is_refused(target_learner_graph, tmp_path):
     assert "the checkpoint has seed = 0, this learner 1 (another run's checkpoint?)" in proc.log_text()
 
 
-if __name__ == "__main__":  # print the README table
+if __name__ == "__main__":  # print the table of docs/bad_input.md
     sys.exit(print(markdown_table()))

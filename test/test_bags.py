@@ -207,7 +207,7 @@ def test_align_from_bags_equals_learn_mapping_on_the_same_arrays(tmp_path, capsy
     bags.write_traces(tmp_path / "tgt", tgt, topic="/target/trajectories", storage="sqlite3")
     out = tmp_path / "maps" / "chi.npz"
     rc = main(["align", "--source-bag", str(tmp_path / "src"), "--target-bag", str(tmp_path / "tgt"),
-               "--out", str(out), "--k", "3", "--mu", "0.5"])
+               "--out", str(out), "--aligner", "uma", "--k", "3", "--mu", "0.5"])
     printed = capsys.readouterr().out.strip().splitlines()
     assert rc == 0
     got = InterStateMapping.load(out)
@@ -247,7 +247,7 @@ def test_align_one_bag_split_by_role_and_first_n_traces(tmp_path, capsys):
             w.write("/trajectories", bags.serialize_trajectories(store, **b), 10 + i)
     rc = main(["align", "--source-bag", str(tmp_path / "run"), "--target-bag", str(tmp_path / "run"),
                "--source-role", "source_optimal", "--target-role", "target_random", "--n-target", "6",
-               "--out", str(tmp_path / "m.npz")])
+               "--aligner", "uma", "--out", str(tmp_path / "m.npz")])
     assert rc == 0, capsys.readouterr().err
     ref = learn_mapping(np.concatenate([src[0]["states"], src[1]["states"]]),
                         np.concatenate([tgt[0]["states"], tgt[1]["states"]])[:6], TransferConfig(),
@@ -389,7 +389,7 @@ def test_bag_without_trajectories(tmp_path, capsys, good_bag):
 
 def test_too_few_states_for_k(tmp_path, capsys, good_bag):
     bags.write_traces(tmp_path / "tiny", _batches("cart_pole", 1, 1, 2, 0, domain="target", role="r"))
-    err = _align_error(capsys, good_bag, tmp_path / "tiny", "--k", "4")
+    err = _align_error(capsys, good_bag, tmp_path / "tiny", "--aligner", "uma", "--k", "4")
     assert f"{tmp_path / 'tiny'}: too few target states for k = 4: 1 traces x 3 states" in err
     assert "at least k+1 = 5 needed" in err
 
@@ -457,3 +457,9 @@ def test_graph_experiment_with_a_source_bag_gives_the_alignment_node_its_absolut
     from maxdt_ros.ros.nodes.alignment_params import PARAMETERS
 
     assert {p.name: p.default for p in PARAMETERS}["source_bag_role"] == "source_optimal"
+
+
+def test_uma_flags_without_uma_are_refused(tmp_path, capsys, good_bag):
+    """--k / --mu are the paper's UMA parameters: with the default aligner (dynamics) they would be ignored."""
+    err = _align_error(capsys, good_bag, good_bag, "--k", "4", "--mu", "2")
+    assert "--k, --mu: parameters of the aligner uma; the aligner is dynamics (the default): add --aligner uma" in err

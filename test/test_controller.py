@@ -1,6 +1,6 @@
 """The controller node as a real process: commands from JointState / Imu states (joints by name),
 saturation, the stale-state watchdog, refusals (non-finite states, wrong-shape policies, a missing
-joint, a robot that never publishes), start / pause / stop by parameter, ~/status and /diagnostics;
+joint: refused, then exit 2 if it never comes; a robot that never publishes), start / pause / stop by parameter, ~/status and /diagnostics;
 and the watchdog benchmark's goal (benchmarks/bench_controller.py)."""
 
 from __future__ import annotations
@@ -202,12 +202,19 @@ def test_bad_policies_and_joint_maps_exit_2_naming_them(graph, tmp_path):
 
 
 def test_a_joint_state_without_a_named_joint_stops_the_controller(graph, tmp_path):
+    """Refused and counted while it lasts (another publisher's joint subset is not fatal); a robot
+    that never has the joint: exit 2 naming it once state_timeout passes without a valid state."""
     g = graph
-    rig = Rig(g, tmp_path, "/c9", joints=["cart", "hinge"])
+    rig = Rig(g, tmp_path, "/c9", joints=["cart", "hinge"], state_timeout=6.0)  # (discovery at load: seconds)
+    st = g.wait_until(lambda: (rig.state_pub.publish(_joint_state(0.0, 0.0, 0.0, 0.0)) or
+                               ((d := rig.status()) and d["refused_states"] >= 2 and d)), 10.0, "refusals",
+                      procs=[rig.proc])
+    assert "has no joint 'hinge'" in st["last_error"] and st["state"] == "waiting_for_state"
     g.wait_until(lambda: rig.state_pub.publish(_joint_state(0.0, 0.0, 0.0, 0.0)) or not rig.proc.alive(), 15.0,
                  "the controller to stop", procs=[])
     assert rig.proc.proc.wait(timeout=10) == 2
     text = rig.proc.log_text()
+    assert "parameter 'joints' = ['cart', 'hinge'] does not fit this robot: no valid state within 6 s" in text
     assert "has no joint 'hinge'" in text and "its joints: pole, cart" in text and "/c9/robot/state" in text
 
 

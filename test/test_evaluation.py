@@ -118,14 +118,14 @@ def test_reference_mapping_identity_and_bad_specs_name_the_problem():
 
 
 # 3cp_to_3cp is not here: within its budget no row, not even the ideal, stabilises the three-link
-# chain from line 8 (README, "What these numbers say"); the test would fail, and says so by absence.
+# chain from line 8 (docs/results.md, "What these numbers say"); the test would fail, and says so by absence.
 @pytest.mark.parametrize("name,row", [("cp_to_cp", "oracle"), ("qr_to_qr", "oracle"), ("sm_to_cp", "ideal")])
 def test_line8_with_a_reference_mapping_stabilises_the_target(name, row, tmp_path, monkeypatch):
     """Algorithm 1's line 8 with the target's horizon curriculum can use a good reflection: with the
     scenario's reference (hand-made oracle χ_S, or the ideal reflection), θ_T⁽⁰⁾ stabilises the
     unstable target from every evaluation start, while the control (χ_S = 0) does not (one seed,
     the scenario's own budgets, no improvement phase). sm_to_cp's hand-made oracle does not
-    (see the README), so the ideal stands for it there."""
+    (see docs/results.md), so the ideal stands for it there."""
     from maxdt_ros.core.transfer import ideal_reflection, run_maxdt
     from maxdt_ros.experiments.suite import load_scenario, oracle_mapping, source_policy
 

@@ -86,6 +86,27 @@ def test_param_dump_loads_back_with_params_file(graph, tmp_path):
 
 
 @pytest.mark.parametrize("executable, params, needle", [
+    ("simulator", {"system": "cart_pole", "diagnostics_rate": 1e-12},
+     "simulator: error: parameter 'diagnostics_rate' = 1e-12: must be between 1e-06 and 10000 Hz"),
+    ("simulator", {"system": "cart_pole", "diagnostics_rate": 1e12}, "parameter 'diagnostics_rate' = 1000000000000.0"),
+    ("simulator", {"system": "cart_pole", "mode": "freerun", "realtime_factor": 1e-12},
+     "simulator: error: parameter 'realtime_factor' = 1e-12: gives a timer period of 2e+10 s (dt 0.02 s / "
+     "realtime_factor); it must be between 0.0001 and 1e+06 s"),
+    ("recorder", {"flush_period": 1e12},
+     "recorder: error: parameter 'flush_period' = 1000000000000.0: must be 0 or between 0.0001 and 1e+06 s"),
+])
+def test_a_rate_or_period_the_timer_cannot_hold_is_one_line_exit_2(graph, tmp_path, executable, params, needle):
+    """Values that passed validation and then overflowed rclpy's timer (a pybind11 TypeError, exit 1)."""
+    if executable == "recorder":
+        params = dict(params, output=str(tmp_path / "bag"))
+    proc = graph.start(executable, namespace="/tp", parameters=params)
+    assert proc.proc.wait(timeout=60) == 2, proc.log_text()
+    text = proc.log_text()
+    assert needle in text and "Traceback" not in text and "TypeError" not in text, text
+    assert [ln for ln in text.splitlines() if ln.strip()] == [ln for ln in text.splitlines() if needle in ln], text
+
+
+@pytest.mark.parametrize("executable, params, needle", [
     ("simulator", {"sytem": "quadrotor"}, "parameter 'sytem': simulator has no such parameter; did you mean 'system'?"),
     ("simulator", {"system": "cart_pole", "batch_sise": 4}, "did you mean 'batch_size'?"),
     ("alignment", {"n_sorce": 4}, "did you mean 'n_source'?"),

@@ -1,5 +1,5 @@
-"""The README's "Running the nodes" works as written: its command lines, read from README.md
-itself, start the hand-started sm_to_sm graph, and the target and baseline learners finish."""
+"""The README's "Running the nodes" (now docs/graph.md) works as written: its command lines, read from
+the page itself, start the hand-started sm_to_sm graph, and the target and baseline learners finish."""
 
 from __future__ import annotations
 
@@ -11,14 +11,15 @@ import sys
 import time
 from pathlib import Path
 
+from doc_pages import page
 from ros_util import graph  # noqa: F401  (fixture)
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def readme_node_commands(section: str = "### Running the nodes") -> list[list[str]]:
+def readme_node_commands(section: str = "## Running the nodes") -> list[list[str]]:
     """The ``ros2 run maxdt_ros ...`` lines of the first code block of ``section``."""
-    text = (REPO / "README.md").read_text()
+    text = page("graph")
     body = text[text.index(section):]
     block = re.search(r"```[^\n]*\n(.*?)```", body, re.S).group(1)
     return [shlex.split(line) for line in block.splitlines() if line.startswith("ros2 run maxdt_ros ")]

@@ -26,10 +26,13 @@ JS, CMD = "sensor_msgs/msg/JointState", "std_msgs/msg/Float64MultiArray"
 
 
 def write_robot_bag(path: Path, *, seconds=20.0, rate=100.0, hold=3, sigma=2.0, seed=0, names=("pole", "cart"),
-                    command_len=1, command_topic="/robot/command", resets=True, gap_at=None, drop_joint=None):
+                    command_len=1, command_topic="/robot/command", resets=True, gap_at=None, drop_joint=None,
+                    pole_zero=0.0, pole_sign=1.0):
     """A cart-pole robot (the package's physics, other masses) at ``rate`` Hz on its own clock
     (stamps from 500 s), random commands held ``hold`` steps, self-resets when the pole falls.
-    Returns the true series ``(t, states, actions)`` (actions[i] held over step i -> i+1)."""
+    Its hinge reports ``pole_sign × θ + pole_zero`` wrapped to [-π, π) (``pole_zero=π, pole_sign=-1``:
+    zero hanging, counted the other way) and ``pole_sign × θ_dot``.
+    Returns the true series ``(t, states, actions)`` (actions[i] held over step i -> i+1), the model's θ."""
     sysr = make_system("cart_pole", params={"cart_mass": 1.3, "pole_mass": 0.25, "pole_half_length": 0.6},
                        dt=1.0 / rate)
     store = make_typestore([JS, CMD])
@@ -51,7 +54,8 @@ def write_robot_bag(path: Path, *, seconds=20.0, rate=100.0, hold=3, sigma=2.0, 
             if resets and (abs(s[0, 2]) > 0.5 or abs(s[0, 0]) > 2.0):
                 s = sysr.sample_start(rng, 1)
             x, xd, th, thd = s[0]
-            vals = {"cart": (x, xd), "pole": (th, thd)}
+            hinge = (pole_sign * th + pole_zero + np.pi) % (2 * np.pi) - np.pi
+            vals = {"cart": (x, xd), "pole": (hinge, pole_sign * thd)}
             jn = [j for j in names if j != drop_joint]
             stamp = T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
             msg = T[JS](header=T["std_msgs/msg/Header"](stamp=stamp, frame_id=""), name=jn,
@@ -78,14 +82,16 @@ def test_resampling_onto_the_task_step_is_exact_for_held_commands(tmp_path):
     assert tr.dt == 0.02 and tr.state_rate == pytest.approx(100.0, rel=1e-6)
     assert tr.cuts["reset"] == 0 and tr.cuts["gap"] == 0 and tr.segments == 1
     # grid point j of trace i is robot state 20 i + 2 j; the action is the mean of the two held ones
+    assert tr.lengths.tolist() == [10] * 29 + [9]  # and the segment's last 9 steps: a short trace
     for i in range(tr.n):
-        for j in range(11):
+        for j in range(tr.lengths[i] + 1):
             d = tr.states[i, j] - S[20 * i + 2 * j]
             d[2] = (d[2] + np.pi) % (2 * np.pi) - np.pi  # theta is wrapped to [-pi, pi)
             np.testing.assert_allclose(d, 0.0, atol=1e-9)
-        for j in range(10):
+        for j in range(tr.lengths[i]):
             np.testing.assert_allclose(tr.actions[i, j], 0.5 * (A[20 * i + 2 * j] + A[20 * i + 2 * j + 1]), atol=1e-9)
-    assert tr.n == 29  # 600 states span 5.99 s: 299 steps of 0.02 s, 29 whole traces of 10
+    assert tr.n == 30 and tr.steps == 299  # 600 states span 5.99 s: 299 steps of 0.02 s, 29 whole traces of 10
+    assert np.isnan(tr.states[29, 10]).all() and np.isnan(tr.actions[29, 9]).all()  # the padding
     assert "x <- cart.position" in tr.state_map and "theta_dot <- pole.velocity" in tr.state_map
 
 
@@ -96,7 +102,7 @@ def test_traces_are_cut_at_resets_gaps_and_the_excitation_segment(tmp_path):
     tr = robot_traces(bag, "/robot/joint_states", "/robot/command", task, joints=["cart", "pole"], horizon=10)
     assert tr.cuts["reset"] >= 3 and tr.cuts["gap"] == 1
     # no trace spans a reset: consecutive states follow the dynamics (small steps)
-    step = np.abs(np.diff(tr.states, axis=1)).max(axis=(0, 1))
+    step = np.nanmax(np.abs(np.diff(tr.states, axis=1)), axis=(0, 1))
     assert step[2] < 0.1 and step[0] < 0.1, step
     later = robot_traces(bag, "/robot/joint_states", "/robot/command", task, joints=["cart", "pole"], horizon=10,
                          start_time=20.0)
@@ -141,7 +147,8 @@ def test_a_bag_too_short_to_align_says_how_much_is_needed(tmp_path):
     bag = tmp_path / "bag"
     write_robot_bag(bag, seconds=0.5, resets=False)
     with pytest.raises(BagError, match=r"too short to align: 0.49 s of robot time on /robot/joint_states \(50 "
-                                       r"states, 17 commands on /robot/command\) gave 0 traces of 25 steps of 0.02 s"
+                                       r"states, 17 commands on /robot/command\) gave 1 traces of up to 25 steps of "
+                                       r"0.02 s \(24 steps in all\)"
                                        r".* at least 2 traces \(1.00 s of uncut, commanded robot time\) are needed"):
         _cart_pole_traces(bag)
 

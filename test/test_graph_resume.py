@@ -33,6 +33,7 @@ def resumed(tmp_path_factory):
     out = tmp / "runs"
     first = start_orchestrator("run", tmp, path, "--out", out, "--record")
     procs = [first]
+    domains: list[int] = []  # every run's domain: what is left on it is killed at the end
     info = {}
     def learner_log():  # the target learner's own log: no lag behind what it does
         runs = list(out.glob("*/logs/target_learner.log"))
@@ -41,6 +42,7 @@ def resumed(tmp_path_factory):
     try:
         wait_for_file(learner_log, "target iteration 1/", 120, first)
         domain = domain_of(first.log_text())
+        domains.append(domain)
         children = processes_with_env("ROS_DOMAIN_ID", str(domain))
         assert len(children) >= 7, children  # the nodes (the baseline learner may be done already)
         first.send_signal(signal.SIGTERM)
@@ -56,6 +58,7 @@ def resumed(tmp_path_factory):
         procs.append(second)
         text = wait_for_log(second, "ROS_DOMAIN_ID", 60)
         domain2 = domain_of(text)
+        domains.append(domain2)
         # a new iteration of the resumed learner
         wait_for_file(learner_log, "target iteration", 120, second, after="resume: target from iteration")
         children = processes_with_env("ROS_DOMAIN_ID", str(domain2))
@@ -73,6 +76,24 @@ def resumed(tmp_path_factory):
         yield info
     finally:
         stop_all(procs)
+        _kill_leftovers(domains)
+
+
+def _kill_leftovers(domains) -> None:
+    """SIGKILL, by process group (each node leads its own), whatever this test started that is still
+    alive on the runs' domains (a failed assertion must not leave nodes behind for the next tests)."""
+    import os
+
+    for domain in domains:
+        for pid in processes_with_env("ROS_DOMAIN_ID", str(domain)):
+            try:
+                group = os.getpgid(pid)
+                if group == os.getpgrp():  # never this test's own group
+                    os.kill(pid, signal.SIGKILL)
+                else:
+                    os.killpg(group, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
 
 
 def test_sigterm_stops_every_child_within_5_s_and_writes_partial_results(resumed):

@@ -102,9 +102,37 @@ def test_selection_keeps_the_better_start_and_counts_its_episodes():
     cfg = TransferConfig(init_start="zero", init_method="none", candidates=("source",), m=8)
     theta0, _, _, episodes, sel = initial_target_policy(env, env, pi, null_mapping(4, 4), rand, cfg,
                                                         np.random.default_rng(2), starts)
-    assert set(sel) == {"zero", "source"} and sel["source"] > sel["zero"]
+    assert set(sel) == {"zero", "source", "success"} and sel["source"] > sel["zero"]
+    assert sel["success"] == {"zero": 0.0, "source": 1.0}
     np.testing.assert_array_equal(theta0.theta, pi.theta)
     assert episodes == {"line8": 0, "select": 16}
+
+
+def test_selection_keeps_the_policy_that_succeeds_over_a_cheaper_one_that_fails():
+    """A constructed case: π*_S with soft cart gains costs less on the line-3 starts but ends outside
+    the start region on 4 of 10; a stiff pole gain costs more and succeeds on all. Success is
+    ranked first, so the stiff one is kept (by cost alone the soft one was). Within the success
+    tolerance the cost decides."""
+    from maxdt_ros.core.metrics import SUCCESS_TOLERANCE
+
+    cp = make_system("cart_pole")
+    env = InProcessEnv(cp)
+    star = lqr_policy(cp, 1.0)
+    soft = LinearGaussianPolicy(star.theta * np.array([[0.1], [0.1], [1], [1], [1]]), 1.0)
+    stiff = LinearGaussianPolicy(star.theta * np.array([[1], [1], [5], [1], [1]]), 1.0)
+    starts = cp.sample_start(np.random.default_rng(1), 10)
+    cfg = TransferConfig(init_start="random", init_method="none", candidates=("source",), m=10)
+    theta0, _, _, episodes, sel = initial_target_policy(env, env, soft, null_mapping(4, 4), stiff, cfg,
+                                                        np.random.default_rng(2), starts)
+    assert sel["source"] > sel["random"]  # the soft π*_S is cheaper ...
+    assert sel["success"]["source"] < sel["success"]["random"] - SUCCESS_TOLERANCE  # ... and fails more
+    np.testing.assert_array_equal(theta0.theta, stiff.theta)
+    assert episodes["select"] == 20
+    # both succeed everywhere: the cheaper one (the task's LQR as π*_S) is kept
+    theta0, _, _, _, sel = initial_target_policy(env, env, star, null_mapping(4, 4), stiff, cfg,
+                                                 np.random.default_rng(2), starts)
+    assert sel["success"] == {"random": 1.0, "source": 1.0} and sel["source"] > sel["random"]
+    np.testing.assert_array_equal(theta0.theta, star.theta)
 
 
 def test_bad_starts_and_methods_are_named():

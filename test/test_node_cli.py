@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from doc_pages import all_pages, page
 from ros_util import graph, wait_for_log  # noqa: F401  (fixture)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -79,7 +80,7 @@ def test_a_mapping_given_with_p_is_one_clear_line():
 
 
 def test_the_readme_alignment_commands_use_the_scenario_aligner():
-    """Defect 3: every `ros2 run maxdt_ros alignment` line of the README, and config/alignment.yaml
+    """Defect 3: every `ros2 run maxdt_ros alignment` line of the README and docs/, and config/alignment.yaml
     that the hand-started graph uses, align with the scenario's aligner (sm_to_sm: dynamics), not
     the node's default (uma): else the node's χ_S is another one than `maxdt align --config` and
     the in-process run give."""
@@ -91,7 +92,7 @@ def test_the_readme_alignment_commands_use_the_scenario_aligner():
     name, params = spec["name"], {k: v for k, v in spec.items() if k != "name"}
     al = yaml.safe_load((cfg / "alignment.yaml").read_text())["/**/alignment"]["ros__parameters"]
     assert al.get("aligner") == name and (yaml.safe_load(al.get("aligner_params") or "{}") or {}) == params, al
-    text = (REPO / "README.md").read_text().replace("\\\n", " ")
+    text = all_pages().replace("\\\n", " ")
     lines = [ln.split("#")[0] for ln in text.splitlines() if ln.startswith("ros2 run maxdt_ros alignment ")]
     assert len(lines) >= 2, lines
     for ln in lines:
@@ -103,8 +104,8 @@ def test_the_readme_alignment_commands_use_the_scenario_aligner():
 
 
 def _readme_quadrotor():
-    """The README's quadrotor paragraph and its example: (text, simulator argv, published data)."""
-    text = (REPO / "README.md").read_text()
+    """The quadrotor paragraph of docs/graph.md and its example: (text, simulator argv, published data)."""
+    text = page("graph")
     body = text[text.index("**The quadrotor is attitude-only**"):]
     block = re.search(r"```[^\n]*\n(.*?)```", body, re.S).group(1)
     lines = [shlex.split(ln) for ln in block.splitlines() if ln.strip()]

@@ -183,3 +183,42 @@ def test_dynamics_aligner_is_equivariant_under_a_convention():
     m_obs = learn_mapping(src, seen, cfg, ssys, obs)
     want = obs.observation.P @ m_plain.chi_s
     np.testing.assert_allclose(m_obs.chi_s, want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
+
+
+HANG = {"state": ["x", "x_dot", ["theta", -1, "pi"], ["theta_dot", -1]]}  # a hinge that reads 0 hanging, other sign
+
+
+def test_an_offset_is_part_of_the_convention():
+    """y = P s + o: the hanging-zero, sign-flipped hinge (θ_obs = π − θ): its goal is π, its trajectories are
+    P s + o at every step, its LQR is the plain one (K_obs = K P⁻¹ about the observed goal), J* the same."""
+    plain, obs = _pair("cart_pole", {}, HANG)
+    o = obs.observation
+    np.testing.assert_allclose(o.offset, [0, 0, math.pi, 0])
+    np.testing.assert_allclose(obs.goal, [0, 0, math.pi, 0])
+    assert o.describe(type(obs))["state"][2] == ["theta", -1.0, math.pi]
+    rng = np.random.default_rng(1000)
+    s = plain.sample_start(rng, 5)
+    y = s @ o.P.T + o.offset
+    np.testing.assert_allclose(o.state_to_physical(y), s, atol=1e-12)
+    for _ in range(30):
+        a = rng.standard_normal((5, 1)) * 5.0
+        s, y = plain.step(s, a), obs.step(y, a)
+        np.testing.assert_allclose(y, s @ o.P.T + o.offset, atol=1e-9)
+    a, b = lqr(plain), lqr(obs)
+    np.testing.assert_allclose(b.K, a.K @ np.linalg.inv(o.P), rtol=1e-5, atol=1e-8 * np.abs(b.K).max())
+    s0 = plain.sample_start(np.random.default_rng(1), 20)
+    j_plain = evaluate(InProcessEnv(plain), lqr_policy(plain, 0.1), s0)
+    j_obs = evaluate(InProcessEnv(obs), lqr_policy(obs, 0.1), s0 @ o.P.T + o.offset)
+    assert j_obs == pytest.approx(j_plain, rel=1e-6)
+
+
+@pytest.mark.parametrize("spec, needle", [
+    ({"state": ["x", "x_dot", ["theta", -1, "pie"], "theta_dot"]}, "state[2]: offset: expected a number (or pi"),
+    ({"state": ["x", "x_dot", ["theta", -1, float("inf")], "theta_dot"]}, "state[2]: offset: expected a finite"),
+    ({"action": [["force", 1, 2]]}, "action[0]: expected [name, scale], got"),
+    ({"state": ["x", "x_dot", ["theta", -1, 1, 2], "theta_dot"]}, "expected [name, scale] or [name, scale, offset]"),
+])
+def test_bad_offsets_are_named(spec, needle):
+    with pytest.raises(ObservationError) as exc:
+        make_system("cart_pole", observe=spec)
+    assert needle in str(exc.value)

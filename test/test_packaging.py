@@ -35,6 +35,7 @@ EXECUTABLES = {
     'learner': 'maxdt_ros.ros.nodes.learner:main',
     'recorder': 'maxdt_ros.ros.nodes.recorder:main',
     'controller': 'maxdt_ros.ros.nodes.controller:main',
+    'gym_simulator': 'maxdt_ros.ros.nodes.gym_simulator:main',
     'orchestrator': 'maxdt_ros.ros.orchestrator:main',
 }
 HELP_TIMEOUT_S = 60

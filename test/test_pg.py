@@ -1,5 +1,7 @@
 """Policy, policy gradient and LQR against closed forms and independent computations."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -7,6 +9,8 @@ from maxdt_ros.core.env import InProcessEnv
 from maxdt_ros.core.lqr import linearize, lqr, lqr_policy
 from maxdt_ros.core.pg import (
     PGConfig,
+    PGResult,
+    npg_direction,
     enac_gradient,
     episodic_scores,
     evaluate,
@@ -85,7 +89,7 @@ def test_closed_form_expected_return_matches_monte_carlo():
     assert abs(R.mean() - expected_return(sysm, theta, sigma)) < 4 * R.std() / np.sqrt(R.size)
 
 
-@pytest.mark.parametrize("method", ["reinforce", "enac"])
+@pytest.mark.parametrize("method", ["reinforce", "enac", "npg"])
 def test_score_function_gradient_matches_finite_difference_of_closed_form(method):
     sysm = Linear2()
     theta = np.array([[-0.4], [-0.3], [0.1]])
@@ -105,6 +109,11 @@ def test_score_function_gradient_matches_finite_difference_of_closed_form(method
     if method == "reinforce":
         g = reinforce_gradient(psi, R)
         target = g_true
+    elif method == "npg":
+        w, fisher = npg_direction(pol, ro)
+        g = fisher @ w  # the exact Gaussian Fisher times the natural gradient: the vanilla gradient
+        target = g_true
+        np.testing.assert_allclose(fisher, psi.T @ psi / n, rtol=0.02, atol=1e-3 * np.abs(fisher).max())
     else:
         w, J = enac_gradient(psi, R)
         g = (psi.T @ psi / n) @ w  # F w must equal the vanilla gradient
@@ -251,3 +260,65 @@ def test_policy_and_config_reject_bad_values():
                         np.random.default_rng(0))
     with pytest.raises(RuntimeError, match="reset"):
         InProcessEnv(msd).step(np.zeros((1, 1)))
+
+
+def _accept_run(seed=5, iterations=12, **kw):
+    cp = make_system("cart_pole")
+    env = InProcessEnv(cp)
+    eval_starts = cp.sample_start(np.random.default_rng(1000), 40)
+    cfg = PGConfig(method="npg", iterations=iterations, rollouts=20, accept=6, step_size=3.0, grow=2.0)
+    return cp, env, eval_starts, cfg, policy_gradient(env, lqr_policy(cp, sigma=3.0), cfg, np.random.default_rng(seed),
+                                                      eval_starts=eval_starts, **kw)
+
+
+def test_acceptance_rule_never_leaves_a_worse_incumbent():
+    """From the task's own LQR: every incumbent's return on the acceptance starts is at least the
+    previous one's (re-evaluated independently here), the returned policy is the last incumbent,
+    the curve is the incumbents' evaluation, and the first point is the start policy."""
+    cp, env, eval_starts, cfg, res = _accept_run()
+    acc = np.asarray(res.accept["starts"])
+    assert acc.shape == (cfg.accept, cp.state_dim) and len(res.accept["accepted"]) == cfg.iterations
+    assert len(res.thetas) == len(res.eval_returns) == cfg.iterations + 1
+    j = [evaluate(env, res.policy.with_theta(t), acc) for t in res.thetas]
+    assert all(b >= a for a, b in zip(j, j[1:])), j
+    assert j[-1] == res.accept["incumbent_accept"]
+    np.testing.assert_array_equal(res.thetas[-1], res.policy.theta)
+    np.testing.assert_array_equal(res.thetas[0], lqr_policy(cp, sigma=3.0).theta)
+    ev = [evaluate(env, res.policy.with_theta(t), eval_starts) for t in res.thetas]
+    np.testing.assert_allclose(res.eval_returns, ev, rtol=1e-12)
+    assert res.eval_returns[-1] >= res.eval_returns[0] - 1e-3 * abs(res.eval_returns[0])
+
+
+def test_acceptance_rule_resumes_bit_for_bit():
+    """A run resumed from its checkpoint after iteration 4 (and the generator's state then) equals
+    the uninterrupted run."""
+    saved = {}
+
+    def cb(it, res):
+        if it == 4:
+            saved["ck"] = json.loads(json.dumps(res.checkpoint()))
+            saved["rng"] = rng_holder["rng"].bit_generator.state
+
+    rng_holder = {}
+    cp = make_system("cart_pole")
+    env = InProcessEnv(cp)
+    eval_starts = cp.sample_start(np.random.default_rng(1000), 20)
+    cfg = PGConfig(method="npg", iterations=9, rollouts=16, accept=4, step_size=3.0, grow=2.0)
+    rng_holder["rng"] = np.random.default_rng(11)
+    full = policy_gradient(env, lqr_policy(cp, sigma=3.0), cfg, rng_holder["rng"], eval_starts=eval_starts, callback=cb)
+    rng = np.random.default_rng()
+    rng.bit_generator.state = saved["rng"]
+    resumed = policy_gradient(env, lqr_policy(cp, sigma=3.0), cfg, rng, eval_starts=eval_starts,
+                              resume=PGResult.from_checkpoint(saved["ck"]))
+    assert resumed.eval_returns == full.eval_returns and resumed.accept == full.accept
+    for a, b in zip(resumed.thetas, full.thetas, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_acceptance_config_is_checked():
+    with pytest.raises(ValueError, match="accept"):
+        PGConfig(rollouts=10, accept=9)
+    with pytest.raises(ValueError, match="npg"):
+        PGConfig(method="npg")
+    with pytest.raises(ValueError, match="shrink"):
+        PGConfig(accept=2, shrink=1.0)

@@ -364,7 +364,7 @@ def test_a_late_matching_recorder_records_every_policy_and_no_silent_topic(graph
     policies were published (discovery takes 0.35 s or 2.3 s; a whole source training can be
     faster, so a recorder started first missed 79 of 81) records every one of them: the policy
     topic keeps the last 100 for late joiners, not 1. A learner advertises no topic it never
-    publishes (the baseline's trajectories)."""
+    publishes (the baseline's trajectories, the control learner's)."""
     from pathlib import Path
 
     from maxdt_ros.experiments.suite import load_scenario
@@ -375,6 +375,10 @@ def test_a_late_matching_recorder_records_every_policy_and_no_silent_topic(graph
     baseline = g.start("learner", namespace="/baseline", params_file=config / "learner.yaml",
                        parameters={"results_file": "", "connect_timeout": 600.0})  # waits: no /baseline_sim
     source = g.start("learner", namespace="/source", params_file=config / "learner.yaml")  # lingers when done
+    # the graph's control learner: a target given chi_S (alignment_traces: false) samples no traces
+    control = g.start("learner", namespace="/control", parameters={
+        "role": "target", "scenario": "sm_to_sm", "quick": True, "simulator": "/control_sim",
+        "alignment_traces": False, "connect_timeout": 600.0})  # waits: no /control_sim
     sc = load_scenario("sm_to_sm", quick=True)
     published = sc.source_policy.pg.iterations + 1  # every iteration's policy, then pi*_S
     g.wait_until(lambda: "phase: done" in source.log_text(), 300, "the source learner to finish")
@@ -391,9 +395,12 @@ def test_a_late_matching_recorder_records_every_policy_and_no_silent_topic(graph
     g.wait_until(lambda: recorded() >= published, 60, f"{published} policies in the bag")
     assert _stop(rec, signal.SIGINT) == 0, rec.log_text()
     assert recorded() == published, rec.log_text(3000)
+    g.wait_until(lambda: {"/baseline/progress", "/control/progress"} <= set(dict(g.node.get_topic_names_and_types())),
+                 60, "the baseline's and the control learner's progress topics", procs=[baseline, control])
     topics = dict(g.node.get_topic_names_and_types())
-    assert "/baseline/progress" in topics and "/baseline/trajectories" not in topics, sorted(topics)
-    assert baseline.alive()
+    assert "/baseline/trajectories" not in topics and "/control/trajectories" not in topics, sorted(topics)
+    assert "/source/trajectories" in topics, sorted(topics)
+    assert baseline.alive() and control.alive()
 
 
 def test_a_recorder_given_types_records_a_latched_history_sent_before_it_matched(graph, tmp_path):

@@ -1,5 +1,5 @@
-"""README "Transfer to your robot" works as written, and meets the issue's goal: its command lines,
-read from README.md itself, record a foreign cart-pole robot (test/foreign_robots.py: rclpy,
+"""README "Transfer to your robot" (now docs/robot.md) works as written, and meets the issue's goal: its
+command lines, read from the page itself, record a foreign cart-pole robot (test/foreign_robots.py: rclpy,
 sensor_msgs, std_msgs only) under random excitation, align from the bag and run the transferred
 policy with the controller; its closed-loop cost is within 2x the robot's own LQR (run by the same
 controller from the same start states) from <= 2 minutes of robot time; and so is the policy
@@ -18,6 +18,7 @@ import pytest
 
 pytest.importorskip("rosbags", reason="rosbags is not installed")
 
+from doc_pages import page  # noqa: E402
 from ros_util import REPO, graph  # noqa: E402,F401  (fixture)
 
 from test_robot_transfer import (RTF, ROBOT, START_TIMEOUT, foreign_robots, lqr_policy_file,  # noqa: E402
@@ -27,8 +28,8 @@ ROBOT_SECONDS = 30.0
 
 
 def readme_robot_commands() -> list[list[str]]:
-    text = (REPO / "README.md").read_text()
-    body = text[text.index("## Transfer to your robot"):]
+    text = page("robot")
+    body = text[text.index("# Transfer to your robot"):]
     block = re.search(r"```[^\n]*\n(.*?)```", body, re.S).group(1)
     return [shlex.split(line) for line in block.splitlines() if line.strip()]
 

@@ -6,7 +6,7 @@ record it with the package's recorder under random excitation, align from the ba
 align`` (qr_to_qr's source task and π*_S), run the transferred policy with the controller node on
 a fresh robot and compare its closed-loop cost, episode by episode from the same start states,
 with the robot's own LQR run by the same controller; and the alignment node on a robot's bag. The
-cart-pole robot's end-to-end test is test/test_robot_readme.py (it runs the README's lines). The
+cart-pole robot's end-to-end test is test/test_robot_readme.py (it runs the lines of docs/robot.md). The
 helpers here are shared with it.
 """
 

@@ -70,8 +70,10 @@ REFUSING = [(f"simulator_{s}_{m}_misspelt", "simulator", ros_args(system=s, mode
     ("learner_no_arguments", "learner", [], "learner: error: parameter 'scenario' = '': must name a scenario"),
     ("learner_misspelt", "learner", ros_args(scenaro="sm_to_sm"), "did you mean 'scenario'?"),
     ("recorder_misspelt", "recorder", ros_args(outptu="bag"), "did you mean 'output'?"),
-    ("controller_no_arguments", "controller", [], "controller: error: parameter 'system': unset"),
+    ("controller_no_arguments", "controller", [], "controller: error: no policy: set policy_file"),
     ("controller_misspelt", "controller", ros_args(polcy_file="p.json"), "did you mean 'policy_file'?"),
+    ("gym_simulator_no_arguments", "gym_simulator", [], "gym_simulator: error: parameter 'task_file': required"),
+    ("gym_simulator_misspelt", "gym_simulator", ros_args(task_fiel="t.yaml"), "did you mean 'task_file'?"),
 ]
 
 

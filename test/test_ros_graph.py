@@ -316,7 +316,7 @@ def test_graph_rows_equal_the_in_process_rows(graph, tmp_path, case):
         assert summ["success"] == rec["success"]
     t = res["learners"]["target"]
     if case == "transfer":  # zero-shot: no tracking, the mapped policy compared with π*_S as it is
-        assert t["episodes"]["line8"] == 0 and set(t["selection"]) == {"mapped", "source"}
+        assert t["episodes"]["line8"] == 0 and set(t["selection"]) == {"mapped", "source", "success"}
     if case == "mapped_dynamics":
         assert t["episodes"]["select"] == 0 and t["episodes"]["traces"] == sc.transfer.n_target
     if case == "fit_track":

@@ -168,7 +168,7 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
     mapping_rows = ("transfer", "mapped_dynamics", "mapped_oracle", "dynamics", "paper", "gw", "anchored", "oracle",
                     "ideal")
     for name, s in r0["scenarios"].items():
-        rows = ("random", "zero", "budget_matched", "model_lqr", "control") + \
+        rows = ("random", "zero", "budget_matched", "ars", "model_lqr", "model_arx", "control") + \
             (("source_as_is",) if name == "sm_to_sm" else ()) + mapping_rows
         assert tuple(s["rows"]) == rows and s["default_aligner"] == "dynamics" and s["default_row"] == "transfer"
         for row in rows:
@@ -176,19 +176,29 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
             for key in ("start", "final", "success_rate", "log_cost_ratio", "episodes_to_2x"):
                 assert key in r, (row, key)
             assert {"mean", "ci95", "median", "n"} <= set(r["episodes_to_2x"])
+            assert {"mean", "ci95", "median"} <= set(r["falls"]["to_first"]) and "total" in r["falls"]
+        for p in s["per_seed"]:
+            for row, rec in p["rows"].items():
+                f = rec["falls"]
+                # every target episode the row spent was counted (the budget), none of the evaluations
+                assert f["episodes"] == rec["start_episodes"] + 8 * 20 or rec.get("failed"), (name, row, f)
+                assert 0 <= f["to_first"] <= f["total"] <= f["episodes"]
+                assert f["to_first"] <= rec["start_episodes"]
+        assert s["best_no_source"]["episodes_to_2x"]["n"] == 1
         assert set(s["comparisons"]) == set(mapping_rows)
         assert {"vs_control", "realised_fraction", "vs_best_baseline"} <= set(s["comparisons"]["oracle"])
         # episodes: the zero-shot rows spend the alignment traces only, source_as_is none
         n_t = 4  # the quick n_T
         assert s["rows"]["mapped_dynamics"]["start_episodes"] == n_t and s["rows"]["mapped_oracle"]["start_episodes"] == 0
         assert s["rows"]["model_lqr"]["start_episodes"] == n_t  # the same alignment traces, no source
+        assert s["rows"]["model_arx"]["start_episodes"] == n_t
         if "source_as_is" in s["rows"]:
             assert s["rows"]["source_as_is"]["start_episodes"] == 0
             assert "vs_source_as_is" in s["comparisons"]["transfer"]
         assert s["rows"] == r1["scenarios"][name]["rows"] or _same_but_time(s["rows"], r1["scenarios"][name]["rows"])
     assert "/" not in r0["command"].split()[0] and str(tmp_path) not in r0["command"]
     assert (outs[0] / "curves.csv").read_text() == (outs[1] / "curves.csv").read_text()
-    # the README's table and figures regenerate from the files alone
+    # the tables and figures of docs/results.md regenerate from the files alone
     from maxdt_ros.experiments.plots import replot
     from maxdt_ros.experiments.report import results_table
 
@@ -196,6 +206,7 @@ def test_reduced_quick_suite_writes_every_file_and_is_reproducible(tmp_path, mon
     assert {p.name for p in replot(outs[0])} == {"same_domain.png", "cross_domain.png"}
     table = results_table(outs[0] / "results.json")
     assert table.count("**sm_to_") == 2 and table.count("\n| oracle |") == 2 and "vs control" in table
+    assert table.count("\n| model_arx |") == 2 and "falls before θ0" in table
 
 
 def _same_but_time(a: dict, b: dict) -> bool:
@@ -294,3 +305,28 @@ def test_studies_on_a_reduced_grid_write_their_figures_and_consistent_statistics
     if len(rows) > 2:
         rho = stats.spearmanr([r["procrustes"] for r in rows], [r["relative_theta_distance"] for r in rows]).statistic
         assert pro["spearman_rho"] == pytest.approx(rho)
+
+
+def test_a_failed_model_row_is_laid_out_as_its_other_seeds(tmp_path, monkeypatch):
+    """A model row that fails on one seed (no stabilising gain: model_arx on a three-link seed in
+    the full suite) keeps its traces on the x-axis and the curve length of the seeds where it
+    worked, so the summary over seeds holds (an inhomogeneous curve array once ended a whole run)."""
+    import maxdt_ros.core.sysid as sysid
+    from maxdt_ros.experiments.suite import load_scenario, run_seed, source_policy, summarise
+
+    monkeypatch.setenv("MAXDT_CACHE", str(tmp_path / "cache"))
+    sc = load_scenario("sm_to_sm", quick=True)
+    pi_s, _ = source_policy(sc, log=lambda *a: None)
+    ok = run_seed(sc, 0, pi_s, rows=["model_arx", "zero"])
+
+    def no_gain(*args, **kwargs):
+        raise ValueError("no static gain on s_t stabilises the identified model")
+
+    monkeypatch.setattr(sysid, "arx_lqr", no_gain)
+    bad = run_seed(sc, 1, pi_s, rows=["model_arx", "zero"])
+    a, b = ok["rows"]["model_arx"], bad["rows"]["model_arx"]
+    assert b.get("failed") and not a.get("failed")
+    assert b["start_episodes"] == a["start_episodes"] == sc.transfer.n_target
+    assert len(b["curve"]) == len(a["curve"]) and b["episodes"] == a["episodes"]
+    s = summarise(sc, [ok, bad])
+    assert s["rows"]["model_arx"]["failed_seeds"] == 1

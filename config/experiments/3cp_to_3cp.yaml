@@ -13,7 +13,7 @@ source_policy:
   method: lqr
   sigma: 3.0
 transfer:
-  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (README, "Aligners");
+  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (docs/method.md, "Aligners");
   # the paper's UMA is the row `uma` (set `aligner: uma` here to make it the default)
   aligner: {name: dynamics}
   # linear χ_S (goal maps to goal) from short random target traces (H_T = 25 steps) that stay
@@ -30,7 +30,9 @@ transfer:
   random_scale: 1.0
   # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
   init: {iterations: 10, rollouts: 30, step_size: 0.3}
-  improve: {iterations: 30, rollouts: 30, step_size: 0.3}
+  # lines 9-11: natural G(PO)MDP under the acceptance rule (core/pg.py; chosen on dev seeds 1000-1004,
+  # benchmarks/bench_improve.py): 10 of the rollouts test each candidate on fixed starts
+  improve: {iterations: 30, rollouts: 30, method: npg, accept: 10, step_size: 3.0, grow: 2.0}
 # Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
 # anchored with a few corresponding coordinates a user could name (position pairs only)
 aligners:
@@ -41,12 +43,12 @@ aligners:
 # same as any other, ~10 min of this 2-core machine per seed under load), so this scenario runs
 # the rows the judgement needs (the no-source rows, the control, the default transfer, the ideal)
 # on 4 seeds; `rows:` and `seeds:` here, or `maxdt experiments --seeds 10`, run more.
-rows: [random, zero, budget_matched, model_lqr, control, source_as_is, transfer, ideal]
+rows: [random, zero, budget_matched, ars, model_lqr, model_arx, control, source_as_is, transfer, ideal]
 evaluation: {starts: 50, seed: 12345}  # 50, not 150: a 3-link rollout is costly
 seeds: 4
 quick:
   seeds: 2
   source: {horizon: 100}
   target: {horizon: 100}
-  transfer: {n_source: 4, n_target: 2, m: 6, init_repeats: 2, init: {iterations: 2}, improve: {iterations: 4, rollouts: 12}}
+  transfer: {n_source: 4, n_target: 2, m: 6, init_repeats: 2, init: {iterations: 2}, improve: {iterations: 4, rollouts: 12, accept: 4}}
   evaluation: {starts: 20}

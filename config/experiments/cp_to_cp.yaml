@@ -14,7 +14,7 @@ source_policy:
   pg: {iterations: 40, rollouts: 100, step_size: 1.0}
   horizons: [10, 20, 40, 80, 150]
 transfer:
-  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (README, "Aligners");
+  # the default aligner: dynamics-consistent alignment, chosen on seeds 1000-1002 (docs/method.md, "Aligners");
   # the paper's UMA is the row `uma` (set `aligner: uma` here to make it the default)
   aligner: {name: dynamics}
   # linear χ_S (goal maps to goal) from short random target traces (H_T = 25 steps) that stay
@@ -30,7 +30,9 @@ transfer:
   random_scale: 1.0
   # line 8: 10 iterations per stage of the target's horizon curriculum (transfer.DEFAULT_CURRICULA)
   init: {iterations: 10, rollouts: 60, step_size: 0.3}
-  improve: {iterations: 40, rollouts: 50, step_size: 0.3}
+  # lines 9-11: natural G(PO)MDP under the acceptance rule (core/pg.py; chosen on dev seeds 1000-1004,
+  # benchmarks/bench_improve.py): 10 of the rollouts test each candidate on fixed starts
+  improve: {iterations: 40, rollouts: 50, method: npg, accept: 10, step_size: 3.0, grow: 2.0}
 # Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
 # anchored with a few corresponding coordinates a user could name (position pairs only)
 aligners:

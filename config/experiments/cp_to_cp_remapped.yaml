@@ -32,7 +32,9 @@ transfer:
   sigma: 3.0
   random_scale: 1.0
   init: {iterations: 10, rollouts: 60, step_size: 0.3}
-  improve: {iterations: 40, rollouts: 50, step_size: 0.3}
+  # lines 9-11: natural G(PO)MDP under the acceptance rule (core/pg.py; chosen on dev seeds 1000-1004,
+  # benchmarks/bench_improve.py): 10 of the rollouts test each candidate on fixed starts
+  improve: {iterations: 40, rollouts: 50, method: npg, accept: 10, step_size: 3.0, grow: 2.0}
 # the true convention (the target's observed coordinates from the source's): each observed coordinate is
 # one model coordinate times a unit factor and a sign; the dynamics differ as in cp_to_cp (identity there)
 oracle:

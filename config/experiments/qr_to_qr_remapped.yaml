@@ -33,7 +33,9 @@ transfer:
   random_scale: 0.5
   init_start: zero
   init: {iterations: 10, rollouts: 60, step_size: 0.3}
-  improve: {iterations: 40, rollouts: 50, step_size: 0.3}
+  # lines 9-11: natural G(PO)MDP under the acceptance rule (core/pg.py; chosen on dev seeds 1000-1004,
+  # benchmarks/bench_improve.py): 10 of the rollouts test each candidate on fixed starts
+  improve: {iterations: 40, rollouts: 50, method: npg, accept: 10, step_size: 3.0, grow: 2.0}
 # the true convention (the target's observed coordinates from the source's): components in a frame
 # turned by +90 degrees about z, v' = Rz(90)^T v
 oracle:

@@ -9,7 +9,7 @@ description: the default transfer, the control and PG from θ = 0 over the ROS 2
 scenario: cp_to_cp          # config/experiments/cp_to_cp.yaml
 quick: false                # the full scenario budgets (quick: true for the small ones)
 overrides: {}               # deep-merged into the scenario, e.g. {transfer: {m: 10}}
-row: transfer               # the default transfer row (README "How a row is judged"); any graph row works
+row: transfer               # the default transfer row (docs/results.md "How a row is judged"); any graph row works
 control: true               # also the control row (Algorithm 1 with χ_S = 0) on a simulator of its own
 seed: 0
 baseline: true              # also PG with no source on a third simulator, same improvement budget

@@ -1,13 +1,13 @@
 # Three hosts: the target simulator (a robot's stand-in) and the alignment node elsewhere, two source-simulator workers here.
 # On this host: `maxdt run multi_host` (prints the command line of each external node); on the other hosts run those
-# commands (same ROS_DOMAIN_ID, the printed params files copied over). See README "Running across machines".
+# commands (same ROS_DOMAIN_ID, the printed params files copied over). See docs/multi_host.md.
 name: multi_host
 description: tiny budgets of sm_to_sm; target simulator and alignment on other hosts; static peers + multicast
 scenario: sm_to_sm
 quick: true
 overrides:
   source_policy: {pg: {iterations: 3, rollouts: 10}}
-  transfer: {n_source: 6, n_target: 4, m: 4, init_repeats: 1, init: {iterations: 2}, improve: {iterations: 4, rollouts: 6}}
+  transfer: {n_source: 6, n_target: 4, m: 4, init_repeats: 1, init: {iterations: 2}, improve: {iterations: 4, rollouts: 6, accept: 2}}
   evaluation: {starts: 8}
 seed: 0
 baseline: false

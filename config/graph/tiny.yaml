@@ -5,7 +5,7 @@ scenario: sm_to_sm
 quick: true
 overrides:
   source_policy: {pg: {iterations: 3, rollouts: 10}}
-  transfer: {n_source: 6, n_target: 4, m: 4, init_repeats: 1, init: {iterations: 2}, improve: {iterations: 2, rollouts: 6}}
+  transfer: {n_source: 6, n_target: 4, m: 4, init_repeats: 1, init: {iterations: 2}, improve: {iterations: 2, rollouts: 6, accept: 2}}
   evaluation: {starts: 8}
 seed: 0
 baseline: true

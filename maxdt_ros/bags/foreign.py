@@ -120,15 +120,51 @@ def _euler(x: float, y: float, z: float, w: float) -> tuple[float, float, float]
     return roll, pitch, yaw
 
 
+def _split_entries(entries) -> list[str]:
+    """``['cart:x,pole:theta:offset=pi']`` or ``['cart:x', 'pole:theta']`` -> one string per entry."""
+    out = []
+    for e in entries or ():
+        out += [p.strip() for p in str(e).split(",") if p.strip()]
+    return out
+
+
+def _suffix(entry: str, parts: Sequence[str]) -> tuple[float, float, float]:
+    """``offset=V``, ``sign=±1``, ``scale=V`` of one entry: (offset, sign, scale); StateMapError naming it."""
+    from ..core.systems.observe import parse_number
+
+    out = {"offset": 0.0, "sign": 1.0, "scale": 1.0}
+    for part in parts:
+        key, eq, val = part.partition("=")
+        if not eq or key not in out:
+            raise StateMapError(f"entry {entry!r}: {part!r} is not offset=<value>, sign=<+1|-1> or scale=<value>")
+        try:
+            v = parse_number(val, f"entry {entry!r}: {key}")
+        except ValueError as exc:
+            raise StateMapError(str(exc)) from None
+        if key == "sign" and v not in (1.0, -1.0):
+            raise StateMapError(f"entry {entry!r}: sign must be 1 or -1, got {val!r}")
+        if key == "scale" and v == 0.0:
+            raise StateMapError(f"entry {entry!r}: scale must be non-zero, got {val!r}")
+        out[key] = v
+    return out["offset"], out["sign"], out["scale"]
+
+
 class StateMap:
     """How one state message becomes the task's state vector (m values, in the task's order).
 
     ``kind``: ``joint_state``, ``imu`` or ``state_batch``. ``sources``: one entry per state
     coordinate: ``(joint, "position" | "velocity")`` for JointState, an :data:`IMU_FIELDS` name
     for Imu; unused for StateBatch. Build one with :meth:`for_task`.
+
+    Each coordinate is ``gain × (raw − offset)`` (``gains`` / ``offsets``, default 1 and 0: a
+    joint's ``sign`` times its ``scale``; a rate takes its joint's gain, no offset), then every
+    angle coordinate of ``wrap`` (index -> (centre, period)) is wrapped into centre ± period/2:
+    a hinge that reads 0 hanging and ±π upright, counted the other way, becomes the task's θ
+    about its goal (``pole:offset=pi:sign=-1``), with no jump at the goal.
     """
 
-    def __init__(self, kind: str, state_names: Sequence[str], sources: Sequence, topic: str = "") -> None:
+    def __init__(self, kind: str, state_names: Sequence[str], sources: Sequence, topic: str = "", *,
+                 gains=None, offsets=None, wrap: dict | None = None) -> None:
         if kind not in STATE_TYPES.values():
             raise ValueError(f"state message kind must be one of {', '.join(STATE_TYPES.values())}, got {kind!r}")
         self.kind = kind
@@ -136,25 +172,54 @@ class StateMap:
         self.m = len(self.state_names)
         self.sources = list(sources)
         self.topic = topic
+        self.gains = np.ones(self.m) if gains is None else np.asarray(gains, dtype=np.float64)
+        self.offsets = np.zeros(self.m) if offsets is None else np.asarray(offsets, dtype=np.float64)
+        self.wrap = dict(wrap or {})
+        self._affine = bool(np.any(self.gains != 1.0) or np.any(self.offsets != 0.0))
         self._names_key = None  # the JointState name list the index below was built for
         self._index: list[tuple[int, str]] = []
 
     @classmethod
     def for_task(cls, kind: str, state_names: Sequence[str], *, joints: Sequence[str] | None = None,
-                 state_map: Sequence[str] | None = None, topic: str = "") -> "StateMap":
+                 state_map: Sequence[str] | None = None, topic: str = "", system=None) -> "StateMap":
         """The map for a task with ``state_names`` (e.g. a system's).
 
         JointState: ``state_map`` (one ``joint.position`` / ``joint.velocity`` per state
         coordinate) or ``joints`` (one joint per position coordinate, in the task's order; the rate
         coordinates take the same joint's velocity). Imu: ``state_map`` (an :data:`IMU_FIELDS`
         name per coordinate) or, for a 6-state task, roll, pitch, yaw and their rates.
+
+        Entries may be given comma-separated (``['cart,pole']``) and carry the task's coordinate
+        and a transform: ``joint[:coordinate][:offset=V][:sign=±1][:scale=V]`` (``joints``; the
+        coordinate names one of the task's position coordinates, so the order is free; V a number
+        or pi, -pi, pi/2, ...): the coordinate is ``sign × scale × (reading − offset)``, its rate
+        ``sign × scale × velocity``. ``state_map`` entries take the same suffixes
+        (``pole.position:offset=pi:sign=-1``), ``offset`` the reading at the task's zero.
+
+        ``system`` (the task): its goal and angle coordinates; each angle is then wrapped about the
+        goal (goal ± half its period) after the transform, on both sides (bags and the controller).
         """
         names = list(state_names)
+        wrap = {}
+        if system is not None:
+            goal = np.asarray(getattr(system, "goal", np.zeros(len(names))), dtype=np.float64)
+            periods = list(getattr(system, "angle_periods", ()) or ())
+            for j, i in enumerate(getattr(system, "angle_indices", ()) or ()):
+                wrap[int(i)] = (float(goal[i]), float(periods[j]) if j < len(periods) else 2 * math.pi)
+        gains, offsets = np.ones(len(names)), np.zeros(len(names))
         if kind == "state_batch":
             return cls(kind, names, [], topic)
         if kind == "imu":
-            fields = list(state_map) if state_map else (["roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate"]
-                                                        if len(names) == 6 else None)
+            entries = _split_entries(state_map)
+            fields = []
+            for i, e in enumerate(entries):
+                head, *parts = e.split(":")
+                offsets[i], sign, scale = _suffix(e, parts) if i < len(names) else (0.0, 1.0, 1.0)
+                if i < len(names):
+                    gains[i] = sign * scale
+                fields.append(head)
+            if not fields:
+                fields = ["roll", "pitch", "yaw", "roll_rate", "pitch_rate", "yaw_rate"] if len(names) == 6 else None
             if fields is None:
                 raise StateMapError(f"an Imu gives roll, pitch, yaw and rates; the task's {len(names)} states "
                                     f"({', '.join(names)}) need a state_map naming one of {', '.join(IMU_FIELDS)} each")
@@ -164,45 +229,92 @@ class StateMap:
             bad = [f for f in fields if f not in IMU_FIELDS]
             if bad:
                 raise StateMapError(f"state_map entry {bad[0]!r}: an Imu gives {', '.join(IMU_FIELDS)}")
-            return cls(kind, names, fields, topic)
+            return cls(kind, names, fields, topic, gains=gains, offsets=offsets, wrap=wrap)
         if state_map:
-            if len(state_map) != len(names):
-                raise StateMapError(f"state_map has {len(state_map)} entries, the task has {len(names)} states "
+            entries = _split_entries(state_map)
+            if len(entries) != len(names):
+                raise StateMapError(f"state_map has {len(entries)} entries, the task has {len(names)} states "
                                     f"({', '.join(names)})")
             sources = []
-            for entry in state_map:
-                joint, _, field = str(entry).rpartition(".")
+            for i, e in enumerate(entries):
+                head, *parts = e.split(":")
+                joint, _, field = head.rpartition(".")
                 if not joint or field not in ("position", "velocity"):
-                    raise StateMapError(f"state_map entry {entry!r}: expected '<joint>.position' or '<joint>.velocity'")
+                    raise StateMapError(f"state_map entry {e!r}: expected '<joint>.position' or '<joint>.velocity'")
+                offsets[i], sign, scale = _suffix(e, parts)
+                gains[i] = sign * scale
                 sources.append((joint, field))
-            return cls(kind, names, sources, topic)
-        if not joints:
-            raise StateMapError(f"a JointState needs joints (one joint name per position coordinate: "
-                                f"{', '.join(names[i] for i in _position_coordinates(names))}) or a state_map")
+            return cls(kind, names, sources, topic, gains=gains, offsets=offsets, wrap=wrap)
+        entries = _split_entries(joints)
         pos = _position_coordinates(names)
-        if len(joints) != len(pos):
-            raise StateMapError(f"joints has {len(joints)} names, the task has {len(pos)} position coordinates "
+        if not entries:
+            raise StateMapError(f"a JointState needs joints (one joint name per position coordinate: "
+                                f"{', '.join(names[i] for i in pos)}) or a state_map")
+        if len(entries) != len(pos):
+            raise StateMapError(f"joints has {len(entries)} names, the task has {len(pos)} position coordinates "
                                 f"({', '.join(names[i] for i in pos)})")
+        parsed = []
+        for e in entries:
+            joint, *parts = e.split(":")
+            coord = None
+            if parts and "=" not in parts[0]:
+                coord, parts = parts[0], parts[1:]
+                if coord not in [names[i] for i in pos]:
+                    raise StateMapError(f"joints entry {e!r}: {coord!r} is not a position coordinate of the task "
+                                        f"({', '.join(names[i] for i in pos)})")
+            if not joint:
+                raise StateMapError(f"joints entry {e!r}: no joint name")
+            parsed.append((joint, coord, _suffix(e, parts)))
+        named = [c for _, c, _ in parsed if c is not None]
+        if named and len(named) != len(parsed):
+            raise StateMapError(f"joints {entries}: name the task's coordinate for every joint or for none")
+        if len(set(named)) != len(named):
+            raise StateMapError(f"joints {entries}: a coordinate is named twice")
+        order = [names.index(c) for c in named] if named else pos
         sources: list = [None] * len(names)
-        for joint, i in zip(joints, pos):
+        for (joint, _, (off, sign, scale)), i in zip(parsed, order):
             sources[i] = (str(joint), "position")
+            gains[i], offsets[i] = sign * scale, off
             j = _velocity_partner(names, i)
             if j is not None:
                 sources[j] = (str(joint), "velocity")
-        return cls(kind, names, sources, topic)
+                gains[j] = sign * scale
+        return cls(kind, names, sources, topic, gains=gains, offsets=offsets, wrap=wrap)
+
+    def transform(self, raw: np.ndarray) -> np.ndarray:
+        """The task's state from the raw readings (m,) or (n, m): gain × (raw − offset), angles wrapped."""
+        out = (raw - self.offsets) * self.gains if self._affine else np.array(raw, dtype=np.float64)
+        for i, (c, period) in self.wrap.items():
+            out[..., i] = wrap_about(out[..., i], c, period)
+        return out
+
+    def _term(self, i: int, raw: str) -> str:
+        g, o = float(self.gains[i]), float(self.offsets[i])
+        t = f"({raw} - {o:.6g})" if o else raw
+        if g == -1.0:
+            t = f"-{t}"
+        elif g != 1.0:
+            t = f"{g:.6g}*{t}"
+        return t + (" (wrapped about the goal)" if i in self.wrap and (o or g != 1.0) else "")
 
     def describe(self) -> str:
         if self.kind == "state_batch":
             return "StateBatch (env 0)"
         if self.kind == "imu":
-            return ", ".join(f"{n} <- imu.{s}" for n, s in zip(self.state_names, self.sources))
-        return ", ".join(f"{n} <- {j}.{f}" for n, (j, f) in zip(self.state_names, self.sources))
+            return ", ".join(f"{n} <- {self._term(i, 'imu.' + s)}" for i, (n, s) in
+                             enumerate(zip(self.state_names, self.sources)))
+        return ", ".join(f"{n} <- {self._term(i, f'{j}.{f}')}" for i, (n, (j, f)) in
+                         enumerate(zip(self.state_names, self.sources)))
 
     def _where(self) -> str:
         return f" on {self.topic}" if self.topic else ""
 
     def __call__(self, msg) -> np.ndarray:
         """The state vector (m,) of one message; :class:`StateMapError` naming what is missing."""
+        return self.transform(self.raw(msg))
+
+    def raw(self, msg) -> np.ndarray:
+        """The readings (m,) of one message, before the offsets, gains and wrapping."""
         if self.kind == "joint_state":
             return self._joint_state(msg)
         if self.kind == "imu":
@@ -401,13 +513,26 @@ class RobotTraces(NamedTuple):
     command_delay: int  # state periods between a command in the bag and the step it acted on (estimated unless given)
     delay_residuals: dict  # delay -> fit residual (when estimated)
     switches: tuple  # (command changes seen, changes moved by one step to where the dynamics put them)
+    warnings: tuple = ()  # what makes these traces doubtful (a flat or edge command-delay estimate), one sentence each
+    lengths: np.ndarray | None = None  # steps of each trace when some are short (NaN padding beyond); None: all H
 
     @property
     def n(self) -> int:
         return int(self.states.shape[0])
 
+    @property
+    def steps(self) -> int:
+        """Steps of robot data in the traces (short ones included)."""
+        return int(self.lengths.sum()) if self.lengths is not None else int(self.actions.shape[0] * self.actions.shape[1])
 
-def _segments(series: RobotSeries, names: Sequence[str], angles: Sequence[int], spread: np.ndarray,
+    def traces(self):
+        """The core :class:`~maxdt_ros.core.align.Traces` (with their dt and lengths)."""
+        from ..core.align import Traces
+
+        return Traces(self.states, self.actions, dt=self.dt, lengths=self.lengths)
+
+
+def _segments(series: RobotSeries, names: Sequence[str], angles: dict, spread: np.ndarray,
               gap_factor: float, reset_tolerance: float, start_time: float, end_time: float | None):
     """Index ranges [a, b] (inclusive) of uncut stretches, and the count of each cut reason."""
     t, S, A = series.t, series.states, series.actions
@@ -425,7 +550,8 @@ def _segments(series: RobotSeries, names: Sequence[str], angles: Sequence[int], 
         v = _velocity_partner(names, i)
         d = np.diff(S[:, i])
         if i in angles:
-            d = (d + math.pi) % (2 * math.pi) - math.pi
+            turn = angles[i][1]
+            d = np.mod(d + 0.5 * turn, turn) - 0.5 * turn
         pred = 0.5 * (S[:-1, v] + S[1:, v]) * dts if v is not None else 0.0
         tol = reset_tolerance * max(float(spread[i]), 1e-9)
         if v is None:
@@ -455,11 +581,20 @@ def _segments(series: RobotSeries, names: Sequence[str], angles: Sequence[int], 
     return segs, cuts, period
 
 
-def _resample(t: np.ndarray, S: np.ndarray, A: np.ndarray, dt: float, angles: Sequence[int]):
-    """States on the grid t[0] + j dt (linear, angles unwrapped) and the mean held action per grid step."""
+def _angle_wrap(system, m: int) -> dict[int, tuple[float, float]]:
+    """index -> (goal, period) of the task's angle coordinates."""
+    goal = np.asarray(getattr(system, "goal", np.zeros(m)), dtype=np.float64)
+    periods = list(getattr(system, "angle_periods", ()) or ())
+    return {int(i): (float(goal[i]), float(periods[j]) if j < len(periods) else 2 * math.pi)
+            for j, i in enumerate(getattr(system, "angle_indices", ()) or ())}
+
+
+def _resample(t: np.ndarray, S: np.ndarray, A: np.ndarray, dt: float, wrap: dict):
+    """States on the grid t[0] + j dt (linear, angles unwrapped, then wrapped about the goal: no jump at
+    the goal) and the mean held action per grid step."""
     S = S.copy()
-    for i in angles:
-        S[:, i] = np.unwrap(S[:, i])
+    for i, (_, period) in wrap.items():
+        S[:, i] = np.unwrap(S[:, i], period=period)
     steps = int(math.floor((t[-1] - t[0]) / dt + 1e-9))
     if steps < 1:
         return None, None
@@ -469,9 +604,18 @@ def _resample(t: np.ndarray, S: np.ndarray, A: np.ndarray, dt: float, angles: Se
     cum = np.concatenate([np.zeros((1, A.shape[1])), np.cumsum(A * np.diff(t)[:, None], axis=0)])
     integral = np.stack([np.interp(grid, t, cum[:, c]) for c in range(A.shape[1])], axis=1)
     actions = np.diff(integral, axis=0) / dt
-    for i in angles:
-        states[:, i] = (states[:, i] + math.pi) % (2 * math.pi) - math.pi
+    for i, (c, period) in wrap.items():
+        states[:, i] = wrap_about(states[:, i], c, period)
     return states, actions
+
+
+def wrap_about(x, centre: float, period: float) -> np.ndarray:
+    """Angles ``x`` into centre ± period/2; a value already there is returned bit for bit (the
+    modulo's rounding would move it: a controller's command of 2.5 became 2.5000000000000018)."""
+    x = np.asarray(x, dtype=np.float64)
+    half = 0.5 * period
+    d = x - centre
+    return np.where((d < -half) | (d >= half), centre + np.mod(d + half, period) - half, x)
 
 
 def _delay_residual(series: RobotSeries, segs, system, delay: int) -> tuple[float, int]:
@@ -583,12 +727,37 @@ def _delayed(series: RobotSeries, delay: int) -> RobotSeries:
     return series._replace(actions=A)
 
 
+#: a command-delay estimate whose runner-up fits within this fraction of the best is flat (not determined)
+FLAT_DELAY = 0.1
+
+
+def _delay_warnings(residuals: dict, best: int, max_delay: int, command_topic: str) -> list[str]:
+    """Warnings for a command-delay estimate the bag does not determine: at the edge of its range (the
+    true delay may lie beyond it), or flat (another delay fits within :data:`FLAT_DELAY` of the best)."""
+    out = []
+    hint = ("give --command-delay (command_delay) if the robot's delay is known, or take the actions from its "
+            "effort (--effort-joints)")
+    if not residuals:
+        return [f"no command delay could be estimated from {command_topic} (too few steps near the goal); "
+                f"0 assumed: {hint}"]
+    if max_delay > 0 and abs(best) == max_delay:
+        out.append(f"the command delay estimate is {best:+d} state periods, the edge of its range "
+                   f"-{max_delay}..{max_delay}: the fit may want a delay beyond it; {hint}")
+    others = sorted(r for d, r in residuals.items() if d != best)
+    if others and residuals[best] > 0 and (others[0] - residuals[best]) <= FLAT_DELAY * residuals[best]:
+        runner = min((d for d in residuals if d != best), key=residuals.get)
+        out.append(f"the command delay estimate is flat: delay {best:+d} fits with residual {residuals[best]:.3g}, "
+                   f"delay {runner:+d} with {residuals[runner]:.3g} (within {FLAT_DELAY:.0%}); the bag does not "
+                   f"determine it: {hint}")
+    return out
+
+
 def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: Sequence[str] | None = None,
                  state_map: Sequence[str] | None = None, horizon: int = 25, dt: float | None = None,
                  start_time: float = 0.0, end_time: float | None = None, gap_factor: float = 3.0,
                  reset_tolerance: float = 0.5, min_traces: int = 2, max_traces: int | None = None,
                  command_delay: int | None = None, max_delay: int = 3, resolve_switches: bool = True,
-                 effort_joints: Sequence[str] | None = None) -> RobotTraces:
+                 effort_joints: Sequence[str] | None = None, min_steps: int = 1) -> RobotTraces:
     """Traces of the robot in ``bag`` on the task's time step (``system.dt`` unless ``dt``), ``horizon``
     steps each, cut at gaps, resets and the excitation segment (see the module docstring).
 
@@ -596,25 +765,31 @@ def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: S
     start spread (the reset tolerance's unit) and action dimension. A bag that gives fewer than
     ``min_traces`` traces (or fewer samples than a linear model of the task needs) is a BagError
     saying how much robot time it held and how much is needed.
+
+    All the data is used: each uncut segment gives whole traces of ``horizon`` steps and, from what
+    is left at its end (or from a segment shorter than ``horizon``: a short episode), one short
+    trace of at least ``min_steps`` steps (``RobotTraces.lengths``; the arrays padded with NaN).
     """
     names, k = list(system.state_names), int(system.action_dim)
-    angles = list(getattr(system, "angle_indices", ()))
+    angles = _angle_wrap(system, len(names))
     dt = float(dt or system.dt)
     if not (dt > 0 and math.isfinite(dt)):
         raise ValueError(f"dt must be > 0, got {dt!r}")
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon!r}")
-    series = read_robot_series(bag, state_topic, command_topic, {"joints": joints, "state_map": state_map}, names, k,
-                               effort_joints)
+    series = read_robot_series(bag, state_topic, command_topic, {"joints": joints, "state_map": state_map,
+                                                                 "system": system}, names, k, effort_joints)
     if effort_joints:  # the robot's own account of each step: no timing to estimate
         command_delay, resolve_switches = 0, False
     segs, cuts, period = _segments(series, names, angles, np.asarray(system.start_spread, float), gap_factor,
                                    reset_tolerance, start_time, end_time)
     delays = {}
+    warnings: list[str] = []
     if command_delay is None:  # estimated: the delay whose linear model fits best near the goal
         delays = {d: _delay_residual(series, segs, system, d)[0] for d in range(-int(max_delay), int(max_delay) + 1)}
         finite = {d: r for d, r in delays.items() if math.isfinite(r)}
         command_delay = min(finite, key=finite.get) if finite else 0
+        warnings += _delay_warnings(finite, int(command_delay), int(max_delay), command_topic)
     if command_delay:
         series = _delayed(series, int(command_delay))
         segs, cuts, period = _segments(series, names, angles, np.asarray(system.start_spread, float), gap_factor,
@@ -628,53 +803,72 @@ def robot_traces(bag, state_topic: str, command_topic: str, system, *, joints: S
         st, ac = _resample(series.t[sl], series.states[sl], series.actions[a:b], dt, angles)
         if st is None:
             continue
-        for j in range(0, len(ac) - horizon + 1, horizon):
+        whole = len(ac) // horizon * horizon
+        for j in range(0, whole, horizon):
             out_s.append(st[j:j + horizon + 1])
             out_a.append(ac[j:j + horizon])
             used += horizon * dt
+        if len(ac) - whole >= max(int(min_steps), 1):  # the rest of the segment: a short trace
+            out_s.append(st[whole:])
+            out_a.append(ac[whole:])
+            used += (len(ac) - whole) * dt
     duration = float(series.t[-1]) if len(series.t) else 0.0
     smap = StateMap.for_task(STATE_TYPES[_topics(Path(bag))[state_topic]], names, joints=joints,
-                             state_map=state_map).describe()
+                             state_map=state_map, system=system).describe()
     n = len(out_s)
     if max_traces is not None:
         out_s, out_a, n = out_s[:max_traces], out_a[:max_traces], min(n, max_traces)
     need_samples = 4 * (len(names) + k + 1)
-    if n < max(min_traces, 1) or n * horizon < need_samples:
+    if n < max(min_traces, 1) or sum(len(x) for x in out_a) < need_samples:
         need = max(min_traces, -(-need_samples // horizon))
         cmds = f"efforts of {', '.join(effort_joints)}" if effort_joints else f"{series.commands} commands on {command_topic}"
         raise BagError(f"{series.path}: too short to align: {duration:.2f} s of robot time on {state_topic} "
-                       f"({len(series.t)} states, {cmds}) gave {n} traces of "
-                       f"{horizon} steps of {dt:g} s in {len(segs)} uncut segments (cuts: "
+                       f"({len(series.t)} states, {cmds}) gave {n} traces of up to "
+                       f"{horizon} steps of {dt:g} s ({sum(len(x) for x in out_a)} steps in all) in {len(segs)} uncut "
+                       f"segments (cuts: "
                        f"{', '.join(f'{c} {r}' for r, c in cuts.items() if c) or 'none'}); at least {need} traces "
                        f"({need * horizon * dt:.2f} s of uncut, commanded robot time) are needed")
     rate = 1.0 / period if period and period > 0 else float("nan")
+    lengths = None
+    if any(len(x) != horizon for x in out_a):
+        from ..core.align import Traces
+
+        tr = Traces.ragged(out_s, out_a, dt=dt)
+        out_s, out_a, lengths = tr.states, tr.actions, tr.lengths
+        if out_s.shape[1] != horizon + 1:  # only short traces: pad to the horizon all the same
+            pad = horizon + 1 - out_s.shape[1]
+            out_s = np.concatenate([out_s, np.full((out_s.shape[0], pad, out_s.shape[2]), np.nan)], axis=1)
+            out_a = np.concatenate([out_a, np.full((out_a.shape[0], pad, out_a.shape[2]), np.nan)], axis=1)
     return RobotTraces(states=np.asarray(out_s), actions=np.asarray(out_a), dt=dt, duration=duration, used=used,
                        segments=len(segs), cuts=cuts, state_rate=rate, commands=series.commands, path=series.path,
                        state_map=smap, command_delay=int(command_delay),
                        delay_residuals={int(d): (r if math.isfinite(r) else None) for d, r in delays.items()},
-                       switches=tuple(int(x) for x in switches))
+                       switches=tuple(int(x) for x in switches), warnings=tuple(warnings), lengths=lengths)
 
 
 def transfer_from_robot(source, source_system, source_policy, target: RobotTraces, target_system, cfg=None):
     """Lines 1-2 on a robot's traces, then the transferred policy a_T = C · π*_S(χ_S⁺ s_T):
     ``(mapping, policy)``. ``source``: core ``Traces`` (states and actions) of π*_S on the source
-    task; C is the aligner's ``action_map`` where it reports one (``dynamics``), else the identity."""
-    from ..core.align import Traces
+    task; C is the aligner's ``action_map`` where it reports one (``dynamics`` within a domain); across
+    domains (``dynamics``' feasible mode) the policy is its ``reflection_gain`` about the goal; else C = I."""
     from ..core.handover import mapped_policy
     from ..core.transfer import TransferConfig, learn_mapping
 
     cfg = cfg or TransferConfig()
     try:
-        mapping = learn_mapping(source, Traces(target.states, target.actions), cfg, source_system, target_system,
+        mapping = learn_mapping(source, target.traces(), cfg, source_system, target_system,
                                 source_policy=source_policy)
     except ValueError as exc:
         raise BagError(f"aligning {target.path} ({target.n} traces): {exc}") from None
     C = mapping.metadata.get("action_map")
-    if C is None and source_system.action_dim != target_system.action_dim:
+    # as the core's mapped start (transfer.start_policy): C, else the gain with which the fitted target
+    # model follows the reflection (dynamics across domains: a target of other dimensions)
+    gain = mapping.metadata.get("reflection_gain") if C is None else None
+    if C is None and gain is None and source_system.action_dim != target_system.action_dim:
         raise BagError(f"the aligner {mapping.metadata.get('aligner')!r} gives no action map, and the source "
                        f"has {source_system.action_dim} actions, the robot {target_system.action_dim}: use "
                        f"aligner dynamics")
-    policy = mapped_policy(source_policy, mapping, C, cfg.sigma)
+    policy = mapped_policy(source_policy, mapping, C, cfg.sigma, gain=gain)
     mapping.metadata.update({"target_bag": target.path, "target_traces": target.n, "target_dt": target.dt,
                              "target_robot_seconds": target.duration, "target_used_seconds": target.used,
                              "target_cuts": dict(target.cuts), "target_state_map": target.state_map})

@@ -7,6 +7,7 @@ imported when the command runs, so the rest of the CLI works without rosbags ins
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from ..core.mapping import procrustes_score, procrustes_text
@@ -30,14 +31,21 @@ def _transfer_config(args):
         for side in ("source", "target"):
             if getattr(args, f"n_{side}") is None and f"n_{side}" in data:
                 setattr(args, f"n_{side}", int(data[f"n_{side}"]))
+    from ..core.align import DEFAULT_ALIGNER
+
+    uma_flags = []
     for key in ("k", "mu", "d", "graph", "top_q", "scale", "constraint", "stride"):
         v = getattr(args, key)
         if v is not None:
             data[key] = v
+            uma_flags.append("--" + key.replace("_", "-"))
     if args.center is not None:
         data["center"] = args.center
+        uma_flags.append("--center" if args.center else "--no-center")
+    if not args.config and not args.aligner:
+        data["aligner"] = {"name": DEFAULT_ALIGNER}  # a file without transfer.aligner means what it means in the suite
     if args.aligner or args.aligner_params:
-        spec = data.get("aligner") or {"name": "uma"}
+        spec = data.get("aligner") or {"name": DEFAULT_ALIGNER if not args.config else TransferConfig().aligner["name"]}
         spec = {"name": spec} if isinstance(spec, str) else dict(spec)
         if args.aligner and args.aligner != spec.get("name"):
             spec = {"name": args.aligner}  # another aligner: the file's parameters were for its own
@@ -50,15 +58,36 @@ def _transfer_config(args):
                                  f"(the name goes in --aligner)")
             spec.update(extra)
         data["aligner"] = spec
-    return from_dict(TransferConfig, data, "transfer") if data else TransferConfig()
+    spec = data.get("aligner") or TransferConfig().aligner
+    name = spec if isinstance(spec, str) else spec.get("name")
+    if uma_flags and name != "uma":
+        raise ValueError(f"{', '.join(uma_flags)}: parameters of the aligner uma; the aligner is {name} "
+                         f"({'--aligner' if args.aligner else '--config' if args.config else 'the default'}): "
+                         f"add --aligner uma, or drop them")
+    return from_dict(TransferConfig, data, "transfer")
+
+
+def print_warnings(warnings, notes=()) -> None:
+    """The mapping's warnings and the notes of its making, one line each on stderr (nothing if none)."""
+    for n in notes or ():
+        print(f"note: {n}", file=sys.stderr)
+    for w in warnings or ():
+        print(f"warning: {w}", file=sys.stderr)
 
 
 def run(args) -> int:
+    if args.target_gym:
+        return run_gym(args)  # no bag: rosbags not needed
     need_rosbags()
     from ..bags.align import align_from_bags
 
+    if not args.target_bag:
+        raise ValueError("--target-bag is required (or --target-gym: a gymnasium environment's task file)")
     if args.target_state_topic or args.target_command_topic:
         return run_robot(args)
+    if getattr(args, "target_task", None):
+        raise ValueError(f"--target-task {args.target_task}: a task file is the task of a robot's bag (with "
+                         f"--target-state-topic and --target-command-topic); the package's bags name their system")
     if not args.source_bag:
         raise ValueError("--source-bag is required (without it: a robot's bag with --target-state-topic and "
                          "--target-command-topic, the source from --config's scenario)")
@@ -72,6 +101,7 @@ def run(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     mapping.save(out)
     meta = mapping.metadata
+    print_warnings(meta.get("warnings"))
     score = procrustes_score(meta)  # None (JSON null) for aligners without an embedding
     print(f"mapping {src.system} ({src.n} traces, {src.role or 'any role'}) -> {tgt.system} ({tgt.n} traces, "
           f"{tgt.role or 'any role'}): aligner {meta.get('aligner')}, d = {meta.get('d')}; "
@@ -92,9 +122,16 @@ def run_robot(args) -> int:
 
     if not (args.target_state_topic and (args.target_command_topic or args.effort_joints)):
         raise ValueError("a robot's bag needs --target-state-topic and --target-command-topic (or --effort-joints)")
+    if args.target_task:
+        if args.target_system:
+            raise ValueError(f"--target-task {args.target_task} and --target-system {args.target_system}: give one "
+                             f"(the robot's task)")
+        from ..core.systems.task_file import load_task
+
+        args.target_system = load_task(args.target_task)
     if not args.config and not (args.source_bag and args.target_system):
         raise ValueError("a robot's bag: --config names the scenario (its source task and π*_S, its target task) "
-                         "or give --source-bag and --target-system")
+                         "or give --source-bag and --target-system (or --target-task)")
     scenario = None
     if args.config:
         from ..core.config import load_yaml
@@ -110,12 +147,53 @@ def run_robot(args) -> int:
                             "source_optimal", cfg=cfg, joints=args.joints, state_map=args.state_map, dt=args.target_dt,
                             horizon=args.horizon, start_time=args.start_time, end_time=args.end_time,
                             n_source=args.n_source, n_target=n_target, seed=args.seed, mapping_out=args.out,
-                            policy_out=args.policy_out, effort_joints=args.effort_joints)
+                            policy_out=args.policy_out, effort_joints=args.effort_joints,
+                            command_delay=args.command_delay)
     s = res["summary"]
+    print_warnings(s.get("warnings"), s.get("notes"))
     print(f"robot {s['target_system']} from {s['bag']}: {s['robot_seconds']:.1f} s of robot time at "
           f"{s['state_rate']:.1f} states/s, {s['traces']} traces of {s['horizon']} steps of {s['dt']:g} s "
           f"({s['used_seconds']:.1f} s used; cuts {s['cuts']}); source {s['source']}; aligner {s['aligner']}; "
           f"mapping {args.out}" + (f", policy {args.policy_out}" if args.policy_out else ""))
+    print(json.dumps(s))
+    return 0
+
+
+def run_gym(args) -> int:
+    """``maxdt align --target-gym TASK``: a gymnasium environment as the target, in-process
+    (maxdt_ros.core.gym_env): its traces, the alignment with the scenario's π*_S, the mapping, the
+    policy file and both returns on the environment."""
+    from ..ros.robot_transfer import transfer_to_gym
+
+    if args.target_bag or args.target_state_topic or args.target_command_topic or args.target_task:
+        raise ValueError("--target-gym: the target is the environment; drop --target-bag, --target-state-topic, "
+                         "--target-command-topic and --target-task")
+    if not args.config and not args.source_bag:
+        raise ValueError("--target-gym: --config names the scenario (its π*_S) or give --source-bag")
+    scenario = None
+    if args.config:
+        from ..core.config import load_yaml
+
+        doc = load_yaml(args.config)
+        if "source" in doc and "target" in doc:
+            scenario = args.config
+    cfg = _transfer_config(args)
+    try:
+        from ..core.gym_env import need_gymnasium
+
+        need_gymnasium()
+    except ImportError as exc:
+        raise ValueError(f"--target-gym {args.target_gym}: {exc}") from None
+    res = transfer_to_gym(args.target_gym, scenario=scenario, source_bag=args.source_bag,
+                          source_role=args.source_role or "source_optimal", cfg=cfg, n_source=args.n_source,
+                          n_target=args.n_target, horizon=args.horizon, seed=args.seed, mapping_out=args.out,
+                          policy_out=args.policy_out)
+    s = res["summary"]
+    print_warnings(s.get("warnings"))
+    print(f"gymnasium {s['gym']} as {s['target_system']}: {s['traces']} traces of {s['horizon']} steps of "
+          f"{s['dt']:g} s; source {s['source']}; aligner {s['aligner']}; return {s['return']:.4g} "
+          f"(theta = 0: {s['return_zero_policy']:.4g}) over {s['eval_starts']} starts; mapping {args.out}"
+          + (f", policy {args.policy_out}" if args.policy_out else ""))
     print(json.dumps(s))
     return 0
 
@@ -127,8 +205,9 @@ def register(sub) -> None:
                        "it), align them with the core's UMA and write the mapping (.npz) and its Procrustes score.")
     s.add_argument("--source-bag", help="bag folder with the source (optimal) trajectories (with a robot's bag: "
                    "optional, default the --config scenario's π*_S)")
-    s.add_argument("--target-bag", required=True, help="bag folder with the target (random) trajectories, or a "
-                   "foreign robot's bag (its state and command topics, with --target-state-topic)")
+    s.add_argument("--target-bag", help="bag folder with the target (random) trajectories, or a "
+                   "foreign robot's bag (its state and command topics, with --target-state-topic); required "
+                   "unless --target-gym")
     s.add_argument("--out", required=True, help="where to write the mapping (.npz)")
     s.add_argument("--config", help="an experiment file (config/experiments/): its transfer section sets k, mu, d, "
                    "..., and n_source / n_target cap the traces used, as in the alignment node (flags override)")
@@ -138,7 +217,9 @@ def register(sub) -> None:
         s.add_argument(f"--{side}-topic", help=f"only this {side} topic (default: every TrajectoryBatch topic)")
         s.add_argument(f"--n-{side}", type=int, help=f"use the first N {side} traces (default: all selected)")
         s.add_argument(f"--{side}-system", help=f"the {side} system, if the bag's messages do not name it")
-    s.add_argument("--aligner", help="aligner of core.align: uma (the paper's, default), dynamics, gw, anchored")
+    s.add_argument("--aligner", help="aligner of core.align: dynamics (the default; with --config: the file's "
+                   "transfer.aligner, as in the suite), uma (the paper's; --k, --mu, ... are its parameters), gw, "
+                   "anchored")
     s.add_argument("--aligner-params", dest="aligner_params",
                    help="the aligner's parameters as a JSON/YAML mapping, e.g. '{mode: feasible}'")
     s.add_argument("--k", type=int, help="nearest neighbours of the local geometry (default 4)")
@@ -155,14 +236,25 @@ def register(sub) -> None:
     r.add_argument("--target-state-topic", help="the robot's sensor_msgs/JointState, sensor_msgs/Imu or StateBatch "
                    "topic in --target-bag")
     r.add_argument("--target-command-topic", help="its std_msgs/Float64MultiArray command topic in --target-bag")
+    r.add_argument("--target-task", help="the robot's task as a task file (YAML: state_names, action_names, dt, "
+                   "goal, Q, R, action_limit, start_spread, angles; see maxdt_ros.core.systems.task_file), for a "
+                   "robot of its own dimensions; instead of --target-system or the scenario's target task")
+    r.add_argument("--target-gym", help="instead of a bag: a gymnasium environment as the target, given by a task "
+                   "file whose gym field names it (maxdt_ros.core.gym_env; pip install 'maxdt_ros[gym]'): its "
+                   "traces are sampled in-process (--n-target, --horizon, --seed), no bag needed")
     r.add_argument("--joints", nargs="+", help="JointState: one joint per position coordinate of the task, in its "
-                   "order (cart-pole: cart pole)")
+                   "order (cart-pole: cart pole), each optionally joint[:coordinate][:offset=V][:sign=-1][:scale=V] "
+                   "(the coordinate is sign x scale x (reading - offset); space- or comma-separated), e.g. "
+                   "cart:x,pole:theta:offset=pi:sign=-1 for a hinge that reads 0 hanging, counted the other way")
     r.add_argument("--state-map", nargs="+", help="instead of --joints: <joint>.position / <joint>.velocity per "
                    "state coordinate (Imu: roll pitch yaw roll_rate pitch_rate yaw_rate p q r)")
     r.add_argument("--effort-joints", nargs="+", help="JointState: the actions are these joints' effort (what the "
                    "robot reports it applied), exact whatever the topics' timing; then --target-command-topic is "
                    "optional")
-    r.add_argument("--target-dt", type=float, help="resample onto this step (default: the target task's dt)")
+    r.add_argument("--target-dt", type=float, help="resample onto this step (default: the target task's dt); the "
+                   "robot's task, its fit and the policy file then use this dt")
+    r.add_argument("--command-delay", type=int, help="state periods between a command in the bag and the step it "
+                   "acted on (default: estimated in -3..3, with a warning when the estimate is flat or at an edge)")
     r.add_argument("--horizon", type=int, help="steps per trace (default: the config's target_trace_horizon, or 25)")
     r.add_argument("--start-time", type=float, default=0.0, help="excitation segment: robot seconds from the "
                    "first state (default 0)")

@@ -29,6 +29,6 @@ def register(sub) -> None:
     s.add_argument("--out", default=None, help="output folder (default: runs/<time>-experiments)")
     s.add_argument("--jobs", type=int, default=1, help="worker processes")
     s.add_argument("--first-seed", type=int, default=0,
-                   help="seeds are first_seed .. first_seed+N-1 (the README uses 100: seeds 0-3 tuned the settings)")
+                   help="seeds are first_seed .. first_seed+N-1 (docs/results.md uses 100: seeds 0-3 tuned the settings)")
     s.add_argument("--no-studies", action="store_true", help="skip the sample-size sweep and Procrustes study")
     s.set_defaults(func=run)

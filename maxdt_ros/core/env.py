@@ -3,7 +3,9 @@
 ``reset(initial_states) -> states`` and ``step(actions) -> states`` over a batch of n
 environments. The learner draws start states and noise from its own generator, so any backend that
 integrates the same system (in-process here, a simulator node over topics in ``maxdt_ros.ros``)
-gives the same numbers for the same seed.
+gives the same numbers for the same seed. A task with bench conditions (actuation delay, lag,
+sensor noise, disturbances: :mod:`maxdt_ros.core.systems.conditions`) is stepped through them by
+every backend; ``reset`` clears the delay buffer and the states returned are the observed ones.
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ class InProcessEnv:
         self._states: np.ndarray | None = None
         #: environment steps integrated so far (batch rows × steps): the suite's throughput
         self.env_steps = 0
+        #: the bench conditions' state of the current batch (None: an ideal plant)
+        self._run = None
 
     @property
     def states(self) -> np.ndarray:
@@ -58,12 +62,22 @@ class InProcessEnv:
 
     def reset(self, initial_states) -> np.ndarray:
         self._states = self.system.check_states(initial_states).copy()
-        return self._states.copy()
+        c = getattr(self.system, "conditions", None)
+        if c is None:
+            return self._states.copy()
+        self._run = c.runner(self.system.state_dim, self.system.action_dim, self.system.horizon)
+        return self._run.reset(self._states)
 
     def step(self, actions) -> np.ndarray:
-        self._states = self.system.step(self.states, actions)
+        run = self._run
+        if run is None:
+            self._states = self.system.step(self.states, actions)
+            self.env_steps += self._states.shape[0]
+            return self._states.copy()
+        a = self.system.check_actions(actions, self.states.shape[0])
+        self._states = run.after_step(self.system.step(self.states, run.command(a)))
         self.env_steps += self._states.shape[0]
-        return self._states.copy()
+        return run.observe(self._states)
 
     def close(self) -> None:
         self._states = None
@@ -72,7 +86,13 @@ class InProcessEnv:
 def _same_task(a: System, b: System) -> bool:
     return (a.name == b.name and list(a.state_names) == list(b.state_names) and a.action_dim == b.action_dim
             and dict(a.params) == dict(b.params) and a.dt == b.dt and a.substeps == b.substeps
-            and np.array_equal(a.action_limit, b.action_limit) and _convention(a) == _convention(b))
+            and np.array_equal(a.action_limit, b.action_limit) and _convention(a) == _convention(b)
+            and _conditions(a) == _conditions(b))
+
+
+def _conditions(system: System):
+    c = getattr(system, "conditions", None)
+    return None if c is None else c.describe()
 
 
 def _convention(system: System):
@@ -257,4 +277,11 @@ class LockstepEnv(InProcessEnv):
         self._result = None
 
     def step(self, actions) -> np.ndarray:
-        return self.group._step(self, actions)
+        run = self._run
+        if run is None:
+            return self.group._step(self, actions)
+        a = self.system.check_actions(actions, self.states.shape[0])
+        s = run.after_step(self.group._step(self, run.command(a)))
+        if run.c.process_noise is not None:
+            self._states = s
+        return run.observe(s)

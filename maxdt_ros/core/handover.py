@@ -26,7 +26,7 @@ import numpy as np
 from .mapping import InterStateMapping
 from .policy import LinearGaussianPolicy
 
-__all__ = ["action_map", "reflection_gain", "mapped_policy", "fit_policy", "model_actions", "linear_gain"]
+__all__ = ["action_map", "reflection_gain", "mapped_policy", "fit_policy", "model_actions", "linear_gain", "task_scales"]
 
 
 def linear_gain(policy: LinearGaussianPolicy, state_dim: int) -> tuple[np.ndarray, np.ndarray]:
@@ -37,6 +37,24 @@ def linear_gain(policy: LinearGaussianPolicy, state_dim: int) -> tuple[np.ndarra
     K = policy.theta[:state_dim].T
     b = policy.theta[state_dim] if policy.features == "state_bias" else np.zeros(policy.action_dim)
     return K, b
+
+
+def task_scales(system, state_dim: int | None = None, action_dim: int | None = None):
+    """(state scale, action scale) of a task in the units it reports in: its start spread and its
+    action limit (ones where the task has none). The pseudo-inverses of the hand-over are taken in
+    these (:func:`~maxdt_ros.core.align._linear.scaled_pinv`), so that they do not depend on the units."""
+    spread = getattr(system, "start_spread", None)
+    limit = getattr(system, "action_limit", None)
+    m = state_dim if state_dim is not None else (len(spread) if spread is not None else None)
+    k = action_dim if action_dim is not None else (len(limit) if limit is not None else None)
+
+    def _ok(v, n):
+        if v is None or n is None:
+            return None if n is None else np.ones(n)
+        v = np.abs(np.asarray(v, dtype=np.float64)).reshape(-1)
+        return v if v.shape == (n,) and np.all(v > 0) and np.all(np.isfinite(v)) else np.ones(n)
+
+    return _ok(spread, m), _ok(limit, k)
 
 
 def _continuous_input(system) -> np.ndarray:
@@ -57,7 +75,11 @@ def action_map(mapping: InterStateMapping, source_system=None, target_system=Non
     if meta.get("action_map") is not None:
         C = np.asarray(meta["action_map"], dtype=np.float64)
     elif meta.get("kind") == "reference" and source_system is not None and target_system is not None:
-        C = np.linalg.pinv(_continuous_input(target_system)) @ mapping.chi_s @ _continuous_input(source_system)
+        from .align._linear import scaled_pinv
+
+        Bt = _continuous_input(target_system)
+        st, at = task_scales(target_system, *Bt.shape)
+        C = scaled_pinv(Bt, st, at) @ mapping.chi_s @ _continuous_input(source_system)
     else:
         return None
     if C.ndim != 2 or not np.all(np.isfinite(C)):
@@ -108,13 +130,19 @@ def mapped_policy(source_policy: LinearGaussianPolicy, mapping: InterStateMappin
     return LinearGaussianPolicy(np.vstack([Kt.T, bias[None, :]]), sigma, "state_bias")
 
 
-def model_actions(states: np.ndarray, model, dt: float) -> np.ndarray:
+def model_actions(states: np.ndarray, model, dt: float, system=None) -> np.ndarray:
     """The actions a linear target model ``ds/dt = F s + G a + b`` needs to follow ``states``
-    (n, H+1, m): a_t = G⁺ ((s_{t+1} − s_t)/dt − F s_t − b), shape (n, H, k)."""
+    (n, H+1, m): a_t = G⁺ ((s_{t+1} − s_t)/dt − F s_t − b), shape (n, H, k).
+
+    G⁺ is the least squares in ``system``'s scales (:func:`task_scales`; raw units without one)."""
+    from .align._linear import scaled_pinv
+
     s = np.asarray(states, dtype=np.float64)
     ds = (s[:, 1:] - s[:, :-1]) / float(dt)
     rhs = ds - s[:, :-1] @ np.asarray(model.F).T - np.asarray(model.b)
-    return rhs @ np.linalg.pinv(np.asarray(model.G)).T
+    G = np.asarray(model.G)
+    rs, cs = task_scales(system, *G.shape) if system is not None else (None, None)
+    return rhs @ scaled_pinv(G, rs, cs).T
 
 
 def fit_policy(states: np.ndarray, actions: np.ndarray, sigma, features: str = "state_bias",

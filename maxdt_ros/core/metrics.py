@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 __all__ = ["local_procrustes", "procrustes_measure", "t_interval", "mean_ci", "auc", "auc_ratio", "gap_closed",
            "success", "log_cost_ratio", "episodes_to_threshold", "paired_ci", "realised_fraction", "scalar_distance",
-           "cross_domain_procrustes"]
+           "cross_domain_procrustes", "FallCounter", "best_reaching", "rank_candidates", "SUCCESS_TOLERANCE"]
 
 
 def _points(X, name: str) -> np.ndarray:
@@ -249,3 +249,111 @@ def cross_domain_procrustes(mapping, reference, source_points) -> float:
     """
     X = _points(source_points, "source_points")
     return scalar_distance(mapping.to_target(X) - mapping.target_offset, reference.to_target(X) - reference.target_offset) ** 2
+
+
+# ----------------------------------------------------------------------------- falls and censoring
+
+class FallCounter:
+    """A target environment that counts, in order, the episodes rolled out on it and which of them
+    left the safe box (the failure condition of :func:`success`: :func:`~maxdt_ros.core.pg.left_box`).
+
+    Every ``reset`` starts a batch of episodes; the rows equal to ``eval_starts`` (a whole batch, or
+    the deterministic tail :func:`~maxdt_ros.core.pg.rollout_with_eval` appends) are evaluations,
+    not episodes spent, and are not counted. Everything else is passed through unchanged (the
+    states returned are the wrapped environment's), so a row's numbers do not change.
+    """
+
+    def __init__(self, env, eval_starts=None) -> None:
+        from .pg import safe_box
+
+        self.env = env
+        self.system = env.system
+        self._eval = None if eval_starts is None else np.asarray(eval_starts, dtype=np.float64)
+        self._box = safe_box(env.system)
+        self._goal = np.asarray(env.system.goal, dtype=np.float64)
+        self._live: np.ndarray | None = None  # the current batch's spent rows: left the box yet?
+        self._done: list[np.ndarray] = []
+
+    def __getattr__(self, name):  # env_steps, recover, send/receive, ... of the wrapped environment
+        return getattr(self.__dict__["env"], name)
+
+    def _close_batch(self) -> None:
+        if self._live is not None and self._live.size:
+            self._done.append(self._live)
+        self._live = None
+
+    def _out(self, s: np.ndarray) -> np.ndarray:
+        return np.any(np.abs(s[: self._live.size] - self._goal) > self._box, axis=-1)
+
+    def reset(self, initial_states):
+        self._close_batch()
+        s0 = np.asarray(initial_states, dtype=np.float64)
+        n = s0.shape[0]
+        e = self._eval
+        if e is not None and n >= e.shape[0] and s0.shape[1:] == e.shape[1:] and np.array_equal(s0[n - e.shape[0]:], e):
+            n -= e.shape[0]
+        out = self.env.reset(initial_states)
+        self._live = np.zeros(n, dtype=bool)
+        self._live |= self._out(np.asarray(out))
+        return out
+
+    def step(self, actions):
+        out = self.env.step(actions)
+        if self._live is not None and self._live.size:
+            self._live |= self._out(np.asarray(out))
+        return out
+
+    def falls(self) -> np.ndarray:
+        """(episodes,) bool, in the order rolled out: which spent episodes left the safe box."""
+        parts = self._done + ([self._live] if self._live is not None and self._live.size else [])
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=bool)
+
+    def summary(self, first: int) -> dict:
+        """``{to_first, total, episodes}``: falls among the first ``first`` episodes (those spent before
+        the first policy), falls in all of them, and how many episodes were counted."""
+        f = self.falls()
+        return {"to_first": int(f[:first].sum()), "total": int(f.sum()), "episodes": int(f.size)}
+
+
+#: success rates within this of each other are equal to the selection (evaluation noise: the m
+#: line-3 starts are ~20 episodes, so one episode is 0.05)
+SUCCESS_TOLERANCE = 0.1
+
+
+def rank_candidates(entries: dict, tolerance: float = SUCCESS_TOLERANCE):
+    """The best of ``{name: (return J, success rate)}``: the highest success, where rates within
+    ``tolerance`` of the best count as equal, then the highest J among those. A candidate that keeps
+    the system in the box more often wins over a cheaper one that falls, and evaluation noise in the
+    success rate does not override a clear cost difference. Ties keep the earlier entry."""
+    items = [(k, float(j), float(s)) for k, (j, s) in entries.items()]
+    top = max(s for _, _, s in items)
+    ok = [(k, j) for k, j, s in items if s >= top - tolerance]
+    best = ok[0]
+    for k, j in ok[1:]:
+        if j > best[1]:
+            best = (k, j)
+    return best[0]
+
+
+def best_reaching(e2x: dict, reached: dict) -> tuple[np.ndarray, np.ndarray, list]:
+    """Per seed, the row of ``e2x`` (row -> per-seed episodes to the threshold, censored at the budget
+    where not reached) that reached soonest among those that reached (``reached``: row -> per-seed
+    bool). Where none reached, the value is the largest budget of the rows (any reaching row
+    would need more: the saving against it is a lower bound) and the row is None.
+
+    Returns (episodes, reached, row names) per seed.
+    """
+    rows = list(e2x)
+    if not rows:
+        raise ValueError("best_reaching: no rows")
+    E = np.array([np.asarray(e2x[r], dtype=np.float64) for r in rows])
+    R = np.array([np.asarray(reached[r], dtype=bool) for r in rows])
+    out, ok, names = np.empty(E.shape[1]), R.any(axis=0), []
+    for i in range(E.shape[1]):
+        if ok[i]:
+            j = min((j for j in range(len(rows)) if R[j, i]), key=lambda j: E[j, i])
+            out[i], name = E[j, i], rows[j]
+        else:
+            out[i], name = E[:, i].max(), None
+        names.append(name)
+    return out, ok, names

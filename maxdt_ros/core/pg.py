@@ -1,9 +1,11 @@
-"""Batched rollouts and episodic policy gradient: REINFORCE with the optimal baseline, and eNAC.
+"""Batched rollouts and episodic policy gradient: REINFORCE with the optimal baseline, eNAC, and
+natural G(PO)MDP under an acceptance rule (the improvement phase, lines 9-11).
 
 Everything runs through the :class:`~maxdt_ros.core.env.BatchedEnv` interface, so the same code
 learns in-process and over the ROS graph. All randomness (start states, exploration noise) comes
 from the ``numpy.random.Generator`` handed in, in a fixed order: per iteration, first the start
-states, then one ``(n, k)`` standard-normal draw per time step.
+states, then one ``(n, k)`` standard-normal draw per time step (with the acceptance rule, its
+acceptance starts are drawn once, first).
 
 Step-size rule (``step_rule``):
 
@@ -15,8 +17,30 @@ Step-size rule (``step_rule``):
 ``"fixed"``
     ``Δθ = step_size · g``.
 
-Either way the step shrinks as ``step_size / (1 + step_decay · iteration)`` (``step_decay = 0``:
-constant), so a noisy gradient settles instead of circling the optimum.
+Without the acceptance rule the step shrinks as ``step_size / (1 + step_decay · iteration)``
+(``step_decay = 0``: constant) and every step is taken: at the optimum the gradient is noise and a
+fixed-KL step walks away from it (measured on dev seeds 1000-1004 from the target's own LQR:
+log₁₀ J/J* 0 -> 0.005-0.02 on cp_to_cp, 0.09-0.11 on qr_to_qr, 0.04-0.05 on 3cp_to_3cp).
+
+The acceptance rule (``accept > 0``, the improvement phase of every row)
+    ``accept`` of the ``rollouts`` episodes of each iteration run the *candidate* θ deterministically
+    from fixed acceptance starts (drawn once from the generator), in the same batch as its
+    ``rollouts - accept`` exploring episodes (so the x-axis counts them). The candidate replaces
+    the incumbent only if its return on those starts is at least the incumbent's; the trust
+    radius ε then grows (``· grow``, at most ``step_size``), else it shrinks (``· shrink``) and the
+    gradient estimated around the rejected candidate is pooled with the incumbent's (more
+    rollouts where steps stop paying, i.e. near the optimum). The next candidate is the incumbent
+    plus the KL step of radius ε along the pooled direction. The result's policy and curve are
+    the incumbent's, so the returned policy is never worse than the start on the acceptance
+    starts, and only by the difference between two start sets on the evaluation starts (for an
+    LQR-like task one gain is optimal from every start). Why this rule: measured on dev seeds
+    (benchmarks/bench_improve.py) it keeps the target's own LQR at log₁₀ J/J* ≤ 0.0001 on
+    cp_to_cp, qr_to_qr, sm_to_cp and 3cp_to_3cp, where every step taken drifted; a
+    signal-to-noise step alone would still take noisy steps.
+    ``method="npg"`` (natural G(PO)MDP, :func:`npg_direction`: per-step scores times the reward
+    to go less a quadratic value baseline, premultiplied by the Gaussian policy's exact Fisher
+    matrix) is the estimator it uses: from the default row's θ_T⁽⁰⁾ it converged further than eNAC
+    under the same rule (cp_to_cp 0.04 -> 0.001 against 0.02; qr_to_qr 0.15 -> 0.07 against 0.13, mean of 5 seeds).
 """
 
 from __future__ import annotations
@@ -227,8 +251,14 @@ def rollout_with_eval(env, policy, starts, eval_starts, horizon, rng, reward_fn=
     Returns (training rollouts, evaluation return). The noise drawn and every state are those of
     two separate :func:`rollout` calls (dynamics are row-wise), in one pass over the environment.
     """
+    train, per_row = rollout_with_tail(env, policy, starts, eval_starts, horizon, rng, reward_fn, eval_reward_fn)
+    return train, float(per_row.mean())
+
+
+def rollout_with_tail(env, policy, starts, tail_starts, horizon, rng, reward_fn=None, tail_reward_fn=None):
+    """:func:`rollout_with_eval` with the deterministic rows' returns one by one (``(n_tail,)``)."""
     starts = np.asarray(starts, dtype=np.float64)
-    eval_starts = np.asarray(eval_starts, dtype=np.float64)
+    tail_starts = np.asarray(tail_starts, dtype=np.float64)
     n = starts.shape[0]
     horizon = int(env.system.horizon if horizon is None else horizon)
     recover = getattr(env, "recover", None)
@@ -236,8 +266,8 @@ def rollout_with_eval(env, policy, starts, eval_starts, horizon, rng, reward_fn=
     attempt = 0
     while True:
         try:
-            both = _rollout_once(env, policy, np.concatenate([starts, eval_starts]), horizon, rng,
-                                 lambda st, ac: np.zeros(ac.shape[:2]), deterministic_tail=eval_starts.shape[0])
+            both = _rollout_once(env, policy, np.concatenate([starts, tail_starts]), horizon, rng,
+                                 lambda st, ac: np.zeros(ac.shape[:2]), deterministic_tail=tail_starts.shape[0])
             break
         except EnvUnavailable as exc:
             attempt += 1
@@ -247,8 +277,7 @@ def rollout_with_eval(env, policy, starts, eval_starts, horizon, rng, reward_fn=
     tr_s, tr_a = both.states[:n], both.actions[:n]
     ev_s, ev_a = both.states[n:], both.actions[n:]
     train = Rollouts(tr_s, tr_a, (reward_fn or task_reward(env))(tr_s, tr_a))
-    j = float((eval_reward_fn or bounded_reward(env))(ev_s, ev_a).mean(axis=1).mean())
-    return train, j
+    return train, (tail_reward_fn or bounded_reward(env))(ev_s, ev_a).mean(axis=1)
 
 
 def episodic_scores(policy: LinearGaussianPolicy, ro: Rollouts) -> np.ndarray:
@@ -296,10 +325,24 @@ class PGConfig:
     ridge: float = 1e-9
     horizon: int | None = None
     step_decay: float = 0.0
+    #: > 0: the acceptance rule (module docstring): this many of the ``rollouts`` episodes per
+    #: iteration are the deterministic candidate on fixed acceptance starts
+    accept: int = 0
+    #: trust-region factors of the acceptance rule: ε · grow after an accepted step (at most
+    #: ``step_size``), ε · shrink after a rejected one
+    grow: float = 1.5
+    shrink: float = 0.5
+
+    @property
+    def stochastic_rollouts(self) -> int:
+        """Rollouts per iteration that explore (the rest, ``accept``, test the candidate)."""
+        return int(self.rollouts) - int(self.accept)
 
     def __post_init__(self) -> None:
-        if self.method not in ("enac", "reinforce"):
-            raise ValueError(f"method must be 'enac' or 'reinforce', got {self.method!r}")
+        if self.method not in ("enac", "reinforce", "npg"):
+            raise ValueError(f"method must be 'enac', 'reinforce' or 'npg', got {self.method!r}")
+        if self.method == "npg" and not self.accept:
+            raise ValueError("method 'npg' runs with the acceptance rule only (accept > 0)")
         if self.step_rule not in ("kl", "fixed"):
             raise ValueError(f"step_rule must be 'kl' or 'fixed', got {self.step_rule!r}")
         if int(self.iterations) != self.iterations or self.iterations < 0:
@@ -314,6 +357,13 @@ class PGConfig:
             raise ValueError(f"ridge must be >= 0, got {self.ridge!r}")
         if self.horizon is not None and self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon!r}")
+        if int(self.accept) != self.accept or self.accept < 0 or (self.accept and self.rollouts - self.accept < 2):
+            raise ValueError(f"accept must be an integer >= 0 that leaves >= 2 of the {self.rollouts} rollouts to "
+                             f"explore, got {self.accept!r}")
+        if not (np.isfinite(self.grow) and self.grow >= 1.0):
+            raise ValueError(f"grow must be >= 1, got {self.grow!r}")
+        if not (np.isfinite(self.shrink) and 0.0 < self.shrink < 1.0):
+            raise ValueError(f"shrink must be in (0, 1), got {self.shrink!r}")
 
 
 @dataclass
@@ -326,6 +376,9 @@ class PGResult:
     std_returns: list[float] = field(default_factory=list)
     eval_returns: list[float] = field(default_factory=list)
     wall_time: float = 0.0
+    #: the acceptance rule's state (JSON-safe; None without it): acceptance starts, incumbent's
+    #: returns, candidate, trust radius, pooled direction, accepted flag per iteration
+    accept: dict | None = None
     #: the rollouts of the last iteration (what its update learned from); not in :meth:`as_dict`
     rollouts: Rollouts | None = field(default=None, repr=False, compare=False)
 
@@ -345,10 +398,12 @@ class PGResult:
                                       d.get("features", "state_bias"))
         return cls(policy=policy, thetas=[np.asarray(t, dtype=np.float64) for t in d["thetas"]],
                    mean_returns=[float(x) for x in d["mean_returns"]], std_returns=[float(x) for x in d["std_returns"]],
-                   eval_returns=[float(x) for x in d["eval_returns"]], wall_time=float(d.get("wall_time", 0.0)))
+                   eval_returns=[float(x) for x in d["eval_returns"]], wall_time=float(d.get("wall_time", 0.0)),
+                   accept=_copy_state(d.get("accept")))
 
     def as_dict(self) -> dict:
-        return {
+        extra = {} if self.accept is None else {"accept": _copy_state(self.accept)}
+        return {**extra, 
             "theta": self.policy.theta.tolist(),
             "thetas": [t.tolist() for t in self.thetas],
             "mean_returns": self.mean_returns,
@@ -417,6 +472,9 @@ def policy_gradient(
             f"policy shape {policy.theta.shape} ({policy.features}) does not fit {system.name} "
             f"with {system.state_dim} states and {system.action_dim} actions"
         )
+    if config.accept:
+        return _accept_gradient(env, policy, config, rng, starts_fn, reward_fn, eval_starts, eval_reward_fn,
+                                callback, resume)
     starts_fn = starts_fn or (lambda g: system.sample_start(g, config.rollouts))
     result = PGResult(policy=policy.copy())
     start = 0
@@ -448,6 +506,154 @@ def policy_gradient(
         result.mean_returns.append(float(R.mean()))
         result.std_returns.append(float(R.std()))
         result.policy = current.with_theta(pg_step(current, ro, config, it))
+        result.rollouts = ro
+        result.wall_time = time.perf_counter() - t0
+        if callback is not None:
+            callback(it, result)
+    result.wall_time = time.perf_counter() - t0
+    return result
+
+
+def _copy_state(state: dict | None) -> dict | None:
+    """A deep copy of the acceptance state (lists of floats, so a checkpoint shares nothing)."""
+    if state is None:
+        return None
+    import copy
+
+    return copy.deepcopy(state)
+
+
+def _direction(policy: LinearGaussianPolicy, ro: Rollouts, config: PGConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The gradient estimate of ``config.method`` (flat) and the episodic Fisher matrix ``mean(ψ ψᵀ)``."""
+    if config.method == "npg":
+        return npg_direction(policy, ro, config.ridge)
+    psi = episodic_scores(policy, ro)
+    R = ro.returns
+    g = enac_gradient(psi, R, config.ridge)[0] if config.method == "enac" else reinforce_gradient(psi, R)
+    return g, psi.T @ psi / psi.shape[0]
+
+
+def value_baseline(states: np.ndarray, to_go: np.ndarray, ridge: float = 1e-9) -> np.ndarray:
+    """Least-squares fit of the reward to go on quadratic features of the state, each also times
+    the elapsed fraction t/H (a near-LQR policy's value is nearly quadratic in the state and
+    shrinks with the time left); the fitted values, (n, H). A baseline: it lowers the variance,
+    the score having mean zero at every state."""
+    n, h, m = states.shape
+    s = states.reshape(n * h, m)
+    iu = np.triu_indices(m)
+    quad = (s[:, :, None] * s[:, None, :])[:, iu[0], iu[1]]
+    base = np.hstack([quad, s, np.ones((n * h, 1))])
+    frac = np.tile(np.arange(h) / h, n)[:, None]
+    X = np.hstack([base, base * frac])
+    X = X / np.maximum(np.abs(X).max(axis=0), 1e-300)
+    # einsum, not BLAS, for the tall products: multi-threaded BLAS in the suite's row threads on a
+    # loaded machine took 0.5 s for what takes 1 ms on one thread (measured)
+    A = np.einsum("ni,nj->ij", X, X)
+    A[np.diag_indices_from(A)] += max(ridge, 1e-9) * max(np.trace(A) / len(A), 1e-300)
+    coef = np.linalg.solve(A, np.einsum("ni,n->i", X, to_go.reshape(-1)))
+    return np.einsum("ni,i->n", X, coef).reshape(n, h)
+
+
+def npg_direction(policy: LinearGaussianPolicy, ro: Rollouts, ridge: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Natural G(PO)MDP: per-step scores times the reward to go (less a per-step mean baseline),
+    premultiplied by the inverse of the Gaussian policy's exact trajectory Fisher matrix
+    ``Σ_t E[Φ Φᵀ] ⊗ diag(σ⁻²)``. Returns the natural gradient (flat) and that Fisher matrix.
+
+    Each step's noise is credited only with the rewards after it, and the Fisher matrix is an
+    average over n·H states rather than n episodes: far less noise than eNAC's episodic
+    regression when there are about as many parameters as rollouts (quadrotor: 28 and 40).
+    """
+    f = policy.phi(ro.states[:, :-1])  # (n, H, P)
+    e = (ro.actions - f @ policy.theta) / policy.sigma**2  # (n, H, k)
+    n, h = ro.rewards.shape
+    to_go = np.cumsum(ro.rewards[:, ::-1], axis=1)[:, ::-1] / h
+    adv = to_go - value_baseline(ro.states[:, :-1], to_go, ridge)
+    F2 = f.reshape(n * h, -1)
+    g = np.einsum("np,nk->pk", F2 * adv.reshape(-1, 1), e.reshape(n * h, -1)) / n
+    A = np.einsum("np,nq->pq", F2, F2) / n
+    A[np.diag_indices_from(A)] += ridge * max(np.trace(A) / len(A), 1e-300)
+    w = np.linalg.solve(A, g) * policy.sigma**2
+    return w.reshape(-1), np.kron(A, np.diag(policy.sigma**-2.0))
+
+
+def _propose(theta: np.ndarray, g: np.ndarray, fisher: np.ndarray, radius: float, config: PGConfig) -> np.ndarray:
+    """θ + the step of size ``radius`` along ``g`` (KL radius for ``kl``, a factor for ``fixed``)."""
+    if config.step_rule == "kl":
+        fisher_norm = float(g @ fisher @ g)
+        scale = np.sqrt(2.0 * radius / fisher_norm) if fisher_norm > 0 else 0.0
+    else:
+        scale = radius
+    return theta + scale * g.reshape(theta.shape)
+
+
+def _accept_gradient(env, policy, config, rng, starts_fn, reward_fn, eval_starts, eval_reward_fn, callback,
+                     resume) -> PGResult:
+    """:func:`policy_gradient` with the acceptance rule (``config.accept > 0``; module docstring)."""
+    system = env.system
+    n_explore = config.stochastic_rollouts
+    starts_fn = starts_fn or (lambda g: system.sample_start(g, n_explore))
+    with_eval = eval_starts is not None
+    if resume is None:
+        state = {"starts": system.sample_start(rng, config.accept).tolist(), "candidate": policy.theta.tolist(),
+                 "incumbent_accept": None, "incumbent_eval": None, "radius": float(config.step_size),
+                 "g_sum": None, "fisher_sum": None, "pooled": 0, "accepted": []}
+        result = PGResult(policy=policy.copy(), accept=state)
+        start = 0
+    else:
+        start = resume.iterations_done
+        state = _copy_state(resume.accept)
+        n_points = start + 1 if start else 0
+        if state is None or len(resume.thetas) != n_points or len(resume.std_returns) != start or \
+                start > config.iterations or len(resume.eval_returns) != (n_points if with_eval else 0) or \
+                len(state["accepted"]) != start:
+            raise ValueError(f"resume: inconsistent checkpoint ({len(resume.thetas)} thetas, {start} returns, "
+                             f"{len(resume.eval_returns)} evaluations, acceptance state "
+                             f"{'missing' if state is None else 'present'}) for {config.iterations} iterations "
+                             f"with the acceptance rule{' and' if with_eval else ' without'} evaluation")
+        result = PGResult(policy=resume.policy.copy(), thetas=[t.copy() for t in resume.thetas],
+                          mean_returns=list(resume.mean_returns), std_returns=list(resume.std_returns),
+                          eval_returns=list(resume.eval_returns), wall_time=resume.wall_time, accept=state)
+    accept_starts = np.asarray(state["starts"], dtype=np.float64)
+    t0 = time.perf_counter() - result.wall_time
+    if config.iterations == 0:
+        result.thetas.append(policy.theta.copy())
+        if with_eval:
+            result.eval_returns.append(evaluate(env, policy, eval_starts, config.horizon, eval_reward_fn))
+    for it in range(start, config.iterations):
+        cand = result.policy.with_theta(np.asarray(state["candidate"], dtype=np.float64))
+        tail = accept_starts if not with_eval else np.concatenate([accept_starts, eval_starts])
+        ro, per_row = rollout_with_tail(env, cand, starts_fn(rng), tail, config.horizon, rng, reward_fn,
+                                        eval_reward_fn)
+        j_acc = float(per_row[:config.accept].mean())
+        j_eval = float(per_row[config.accept:].mean()) if with_eval else None
+        g, fisher = _direction(cand, ro, config)
+        first = state["incumbent_accept"] is None
+        ok = first or j_acc >= state["incumbent_accept"]
+        if ok:
+            if not first:
+                state["radius"] = min(state["radius"] * config.grow, float(config.step_size))
+            state.update(incumbent_accept=j_acc, incumbent_eval=j_eval, g_sum=g.tolist(),
+                         fisher_sum=fisher.tolist(), pooled=1)
+            result.policy = cand
+        else:
+            # rollouts at a rejected candidate (inside the trust region) refine the direction at the incumbent
+            state["radius"] *= config.shrink
+            state.update(g_sum=(np.asarray(state["g_sum"]) + g).tolist(),
+                         fisher_sum=(np.asarray(state["fisher_sum"]) + fisher).tolist(), pooled=state["pooled"] + 1)
+        state["accepted"].append(bool(ok))
+        if first:  # point 0: the start policy
+            result.thetas.append(cand.theta.copy())
+            if with_eval:
+                result.eval_returns.append(j_eval)
+        result.thetas.append(result.policy.theta.copy())
+        if with_eval:
+            result.eval_returns.append(state["incumbent_eval"])
+        R = ro.returns
+        result.mean_returns.append(float(R.mean()))
+        result.std_returns.append(float(R.std()))
+        k = state["pooled"]
+        state["candidate"] = _propose(result.policy.theta, np.asarray(state["g_sum"]) / k,
+                                      np.asarray(state["fisher_sum"]) / k, state["radius"], config).tolist()
         result.rollouts = ro
         result.wall_time = time.perf_counter() - t0
         if callback is not None:

@@ -20,7 +20,8 @@ import numpy as np
 
 from .env import BatchedEnv
 from .mapping import InterStateMapping
-from .pg import PGConfig, PGResult, Rollouts, evaluate, policy_gradient, rollout
+from .pg import PGConfig, PGResult, Rollouts, bounded_reward, evaluate, policy_gradient, rollout
+from .metrics import rank_candidates, success
 from .policy import LinearGaussianPolicy
 from .systems import System
 from .align import AlignContext, Traces, align as align_traces
@@ -121,7 +122,8 @@ class TransferConfig:
         or the start itself (``none``: zero-shot).
     candidates : tuple of str
         Other starts (of ``INIT_STARTS``) to compare with θ_T⁽⁰⁾ on the m line-3 start states,
-        deterministically (m target episodes each, counted); the best is kept. E.g. ``[source]``
+        deterministically (m target episodes each, counted); the best is kept (success first, then
+        return: :func:`initial_target_policy`). E.g. ``[source]``
         keeps π*_S where it already works better than the mapped policy (skipped, as ``None``,
         where the tasks' dims differ; with no candidate left nothing is evaluated or spent).
     fit_ridge : float
@@ -434,10 +436,30 @@ def start_policy(name: str, cfg: TransferConfig, target_system: System, random_p
                      f"map nor a reflection gain")
 
 
+def trace_sigma(system: System, sigma) -> np.ndarray:
+    """The exploration noise ``sigma``, given in the task's own action units, in the units the task
+    reports its actions in (``observe``: |the convention's action scale| × sigma; else ``sigma``).
+
+    The alignment traces' excitation must not depend on the units a robot takes its commands in:
+    a force given in daN with σ = 3 in the observed units is 30 N, the force limit."""
+    obs = getattr(system, "observation", None)
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (system.action_dim,))
+    if obs is None:
+        return sig.copy()
+    return sig * np.abs(obs.action.scale)
+
+
 def trace_policy(cfg: TransferConfig, target_system: System,
                  random_policy: LinearGaussianPolicy) -> LinearGaussianPolicy:
-    """The policy of the target alignment traces (``cfg.trace_policy``): the random θ or θ = 0."""
-    return random_policy if cfg.trace_policy == "random" else start_policy("zero", cfg, target_system, random_policy)
+    """The policy of the target alignment traces (``cfg.trace_policy``): the random θ or θ = 0, with
+    the noise σ in the task's own action units (:func:`trace_sigma`)."""
+    sigma = trace_sigma(target_system, cfg.sigma)
+    if cfg.trace_policy == "random":
+        if np.array_equal(sigma, random_policy.sigma):
+            return random_policy
+        return LinearGaussianPolicy(random_policy.theta, sigma, random_policy.features)
+    return LinearGaussianPolicy.zeros(target_system.state_dim, target_system.action_dim, sigma,
+                                      random_policy.features)
 
 
 def initial_policy(cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy,
@@ -458,7 +480,7 @@ def _reflection_actions(reflected, src, mapping, source_policy, ssys, tsys, targ
     from .align._linear import fit_dynamics
 
     model = fit_dynamics(_traces(target_traces), tsys, region=2.0)
-    return tsys.saturate(model_actions(reflected, model, tsys.dt).reshape(-1, tsys.action_dim)).reshape(
+    return tsys.saturate(model_actions(reflected, model, tsys.dt, tsys).reshape(-1, tsys.action_dim)).reshape(
         reflected.shape[0], reflected.shape[1] - 1, -1)
 
 
@@ -472,7 +494,14 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
     ``reflected``: replaces lines 4-6 (an array, or a callable of the start states giving the
     states or (states, actions): :func:`ideal_reflection`). Returns (θ_T⁽⁰⁾, the tracking
     history (empty without tracking), the reflection or None, episodes spent {line8, select},
-    the selection {start: return}).
+    the selection {start: return, "success": {start: rate}}).
+
+    The selection ranks the candidates by success on the line-3 starts first and return second
+    (:func:`~maxdt_ros.core.metrics.rank_candidates`): rates within
+    :data:`~maxdt_ros.core.metrics.SUCCESS_TOLERANCE` are equal, so a policy whose pole falls on
+    some starts does not win by a lower average cost (the bounded cost of a fall is finite, and a
+    stiff mapped policy that keeps half the starts up could cost less than a gentle one that keeps
+    all of them), while noise of one or two starts leaves the choice to the cost.
     """
     tsys, ssys = target_env.system, source_env.system
     kw = dict(source_policy=source_policy, mapping=mapping, source_system=ssys)
@@ -505,12 +534,15 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
     if usable:
         starts = tsys.check_states(start_states)
         first = method if method != "none" else cfg.init_start
-        best = selection[first] = evaluate(target_env, theta0, starts)
-        for name in usable:
-            pol = start_policy(name, cfg, tsys, random_policy, **kw)
-            selection[name] = j = evaluate(target_env, pol, starts)
-            if j > best:
-                theta0, best = pol, j
+        pols, scored = {}, {}
+        for name in [first] + usable:
+            pol = theta0 if not pols else start_policy(name, cfg, tsys, random_policy, **kw)
+            ro = rollout(target_env, pol, starts, None, None, bounded_reward(target_env))  # = evaluate()
+            selection[name] = float(ro.returns.mean())
+            scored[name] = (selection[name], float(success(tsys, ro.states).mean()))
+            pols.setdefault(name, pol)
+        theta0 = pols[rank_candidates(scored)]
+        selection["success"] = {k: v[1] for k, v in scored.items()}
         episodes["select"] = (1 + len(usable)) * len(starts)
     return theta0, hist, ref_states, episodes, selection
 
@@ -574,15 +606,16 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
                           episodes=episodes, selection=selection)
 
 
-def ideal_reflection(target_env: BatchedEnv, sigma) -> Callable[[np.ndarray], np.ndarray]:
-    """The ideal row's "reflection": the target's own LQR trajectories (states, actions) from the given starts.
+def ideal_reflection(target_env: BatchedEnv, sigma, star=None) -> Callable[[np.ndarray], np.ndarray]:
+    """The ideal row's "reflection": the target's own LQR trajectories (states, actions) from the given starts
+    (``star``: another J* policy, e.g. the best linear policy under bench conditions).
 
     No mapping can reflect better; Algorithm 1 with these in place of lines 4-6 bounds what any
     χ_S can give.
     """
     from .lqr import lqr_policy
 
-    star = lqr_policy(target_env.system, sigma)
+    star = lqr_policy(target_env.system, sigma) if star is None else star
 
     def fn(starts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ro = rollout(target_env, star, starts, None, None)

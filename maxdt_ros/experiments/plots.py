@@ -74,14 +74,18 @@ def plot_curves(path, curves: dict, *, title: str = "", reference: tuple[str, fl
 
 
 LABELS = {"random": "PG from random θ", "zero": "PG from θ = 0", "budget_matched": "PG, budget-matched",
+          "ars": "ARS V2-t from θ = 0",
           "control": "control: Alg. 1 with χ_S = 0", "oracle": "Alg. 1, oracle mapping",
           "ideal": "ideal (target's own optimum)", "source_as_is": "π*_S as it is",
           "transfer": "transfer (default row)", "paper": "paper: UMA + line 8", "mapped_oracle": "oracle, mapped π*_S",
-          "model_lqr": "no source: LQR on a model of the n_T traces"}
+          "model_lqr": "no source: LQR on a model of the n_T traces",
+          "model_arx": "no source: LQR on a delay-aware ARX model of the n_T traces",
+          "ars": "no source: augmented random search"}
 STYLES = {"random": ":", "zero": ":", "budget_matched": "-.", "control": "--", "oracle": "-", "ideal": "-",
-          "source_as_is": "--", "transfer": "-", "paper": "-", "mapped_oracle": ":", "model_lqr": "-."}
+          "source_as_is": "--", "transfer": "-", "paper": "-", "mapped_oracle": ":", "model_lqr": "-.",
+          "model_arx": (0, (5, 1, 1, 1, 1, 1)), "ars": "-."}
 #: the rows the figures draw (the tables have every row): the default, what needs no mapping, the paper, references
-PLOT_ROWS = ("zero", "budget_matched", "model_lqr", "control", "source_as_is", "paper", "mapped_oracle", "ideal",
+PLOT_ROWS = ("zero", "budget_matched", "model_lqr", "model_arx", "ars", "control", "source_as_is", "paper", "mapped_oracle", "ideal",
              "transfer")
 
 
@@ -96,8 +100,9 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
 
     Each row's curve (of :data:`PLOT_ROWS`) is log₁₀(J / J*) (0 = optimal) against the target
     episodes it has spent (alignment traces, line 8 and the selection included), mean over seeds
-    with a 95 % band. ``runs[name]``:
-    per-seed dicts with ``rows`` (``episodes``, ``curve``) and ``j_star``.
+    with a 95 % band. Under each panel, its caption: every drawn row's falls (target episodes that
+    left the safe box) before its first policy / in total, medians over seeds. ``runs[name]``:
+    per-seed dicts with ``rows`` (``episodes``, ``curve``, ``falls`` where counted) and ``j_star``.
     """
     from ..core.metrics import log_cost_ratio
 
@@ -109,13 +114,14 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
             continue
         ncol = min(len(group), 3)
         nrow = -(-len(group) // ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.6 * nrow + 0.9), dpi=100, squeeze=False)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 4.3 * nrow + 1.3), dpi=100, squeeze=False)
         for ax in axes.ravel()[len(group):]:
             ax.set_visible(False)
         handles = {}
         for ax, sc in zip(axes.ravel(), group):
             rs = runs[sc.name]
-            for row in [r for r in PLOT_ROWS if r in rs[0]["rows"]]:
+            drawn = [r for r in PLOT_ROWS if r in rs[0]["rows"]]
+            for row in drawn:
                 # a row's curve starts where its own policy is first evaluated (θ0, after the
                 # episodes line 8 and the alignment spent): no line is drawn across that budget
                 rec0 = rs[0]["rows"][row]
@@ -123,7 +129,7 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
                 x = np.asarray(rec0["episodes"][i0:], dtype=float)
                 y = np.array([log_cost_ratio(r["rows"][row]["curve"][i0:], r["j_star"]) for r in rs])
                 mean, ci = t_interval(y)
-                (line,) = ax.plot(x, mean, STYLES.get(row, "-"), marker="o", markevery=[0], markersize=3,
+                (line,) = ax.plot(x, mean, linestyle=STYLES.get(row, "-"), marker="o", markevery=[0], markersize=3,
                                   linewidth=2.2 if row == "transfer" else 1.2, color="k" if row == "transfer" else None,
                                   label=_label(row, (default_aligner or {}).get(sc.name)))
                 if y.shape[0] > 1:
@@ -135,12 +141,33 @@ def plot_suite(out, scenarios, runs: dict, default_aligner: dict | None = None) 
             label_axes(ax, "target episodes (symlog)", "log₁₀(J / J*)", f"{sc.name} ({len(rs)} seeds)")
             ax.set_ylim(bottom=min(-0.05, ax.get_ylim()[0]))
             ax.get_legend().remove()
-        fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 4), fontsize=8,
+            caption = _falls_caption(rs, drawn)
+            if caption:
+                ax.text(0.0, -0.3, caption, transform=ax.transAxes, fontsize=6, va="top", wrap=True)
+        fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 3), fontsize=8,
                    frameon=False)
         fig.suptitle("cost ratio to the LQR optimum against target episodes spent: mean over seeds, 95 % bands",
                      fontsize=9)
-        written.append(save_figure(fig, Path(out) / fname, rect=(0, 0.9 / (3.6 * nrow + 0.9), 1, 0.97)))
+        written.append(save_figure(fig, Path(out) / fname, rect=(0, 1.3 / (4.3 * nrow + 1.3), 1, 0.97)))
     return written
+
+
+def _falls_caption(rs: list[dict], rows) -> str:
+    """"falls before θ0 / in total (median): row a/b, ..." for the rows whose falls were counted."""
+    parts = []
+    for row in rows:
+        fs = [r["rows"][row].get("falls") for r in rs]
+        if fs and all(f is not None for f in fs):
+            parts.append(f"{row} {np.median([f['to_first'] for f in fs]):.0f}/{np.median([f['total'] for f in fs]):.0f}")
+    if not parts:
+        return ""
+    lines, line = [], "falls before θ0 / in total (median): "
+    for p in parts:
+        if len(line) + len(p) > 70:
+            lines.append(line.rstrip())
+            line = ""
+        line += p + ", "
+    return "\n".join(lines + [line.rstrip(", ")])
 
 
 def replot(out) -> list[Path]:
@@ -166,5 +193,7 @@ def replot(out) -> list[Path]:
         for seed, r in runs.get(name, {}).items():
             for row, rec in r["rows"].items():
                 rec["start_episodes"] = per_seed[seed]["rows"][row]["start_episodes"]
+                if "falls" in per_seed[seed]["rows"][row]:
+                    rec["falls"] = per_seed[seed]["rows"][row]["falls"]
         by_name[name] = [{**r, "j_star": per_seed[seed]["j_star"]} for seed, r in sorted(runs.get(name, {}).items())]
     return plot_suite(out, scenarios, by_name, {n: s.get("default_aligner") for n, s in res["scenarios"].items()})

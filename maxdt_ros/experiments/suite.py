@@ -21,6 +21,7 @@ from ..core.align import Traces, aligner_names
 from ..core.pg import evaluate, policy_gradient, rollout
 from ..core.policy import LinearGaussianPolicy
 from ..core.systems import System, make_system
+from ..core.systems.conditions import CONDITION_KEYS
 from ..core.source_policy import SourcePolicySpec, train_source_policy
 from ..core.transfer import (DEFAULT_CURRICULA, TransferConfig, ideal_reflection, initial_policy, null_mapping,
                              reference_mapping, rng_streams, run_maxdt, sample_traces, trace_points, trace_policy)
@@ -29,22 +30,26 @@ from ..core import metrics
 __all__ = [
     "TaskSpec", "SourcePolicySpec", "EvalSpec", "Scenario", "SCENARIO_DIR", "SCENARIOS",
     "load_scenario", "scenario_path", "config_dirs", "source_policy", "train_source_policy", "run_seed", "summarise",
+    "best_no_source", "NO_SOURCE_ROWS", "MODEL_ROWS",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "experiments"
 #: rows without a mapping (PG baselines; ``source_as_is`` where the two tasks have equal dims),
 #: then the reference rows; the transfer, mapped and aligner rows go between
-BASELINE_ROWS = ("random", "zero", "budget_matched", "model_lqr", "control", "source_as_is")
-#: the rows that use no source at all: the best of them per seed is what a transfer must beat
-NO_SOURCE_ROWS = ("random", "zero", "budget_matched")
-#: the model-based row: no source either, but not PG (LQR on a model fitted to the same target
-#: traces the default aligner sees); reported beside the best no-source row, not folded into it
+BASELINE_ROWS = ("random", "zero", "budget_matched", "ars", "model_lqr", "model_arx", "control", "source_as_is")
+#: the model-based rows: no source, LQR on a model of the same target traces the default aligner
+#: sees: ``model_lqr`` the Euler model of the state, ``model_arx`` a delay-aware ARX model
+#: (:mod:`maxdt_ros.core.sysid`)
+MODEL_ROWS = ("model_lqr", "model_arx")
 MODEL_ROW = "model_lqr"
+#: the rows that use no source at all (PG baselines and the model-based rows): per seed, the one of
+#: them that reached 2·J* soonest is what a transfer must beat (:func:`best_no_source`)
+NO_SOURCE_ROWS = ("random", "zero", "budget_matched") + MODEL_ROWS + ("ars",)
 #: rows the node graph does not run (the baseline learner runs PG from random or zero θ)
-NO_GRAPH_ROWS = ("random", "zero", "budget_matched", MODEL_ROW, "ideal")
+NO_GRAPH_ROWS = ("random", "zero", "budget_matched", "ars") + MODEL_ROWS + ("ideal",)
 REFERENCE_ROWS = ("oracle", "ideal")
-#: the default transfer row (README: "transfer"): the scenario's ``transfer`` block with the
-#: ``default`` overrides below (chosen on dev seeds and dev task variants, README "The default transfer")
+#: the default transfer row (docs/results.md: "transfer"): the scenario's ``transfer`` block with the
+#: ``default`` overrides below (chosen on dev seeds and dev task variants, docs/results.md "The default transfer")
 DEFAULT_ROW = "transfer"
 #: the paper's configuration: UMA + line 8's tracking PG (the row of the ``uma`` aligner)
 PAPER_ROW = "paper"
@@ -56,7 +61,7 @@ MAPPED_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": [],
 ROWS = BASELINE_ROWS + (DEFAULT_ROW, "mapped_uma", PAPER_ROW) + REFERENCE_ROWS
 #: rows whose θ_T⁽⁰⁾ comes from a mapping (compared with the control)
 SCENARIOS = ("sm_to_sm", "cp_to_cp", "3cp_to_3cp", "qr_to_qr", "sm_to_cp", "cp_to_3cp", "cp_to_qr",
-             "cp_to_cp_remapped", "qr_to_qr_remapped")
+             "cp_to_cp_remapped", "qr_to_qr_remapped", "cp_to_cp_real", "qr_to_qr_real", "3cp_to_3cp_real", "sm_to_cp_real")
 
 
 @dataclass
@@ -75,6 +80,15 @@ class TaskSpec:
     #: another sensor convention (order, units, signs; a quadrotor's frame turned about yaw): see
     #: maxdt_ros.core.systems.observe; every other field stays in the model's coordinates and units
     observe: dict[str, Any] | None = None
+    #: a lab bench (whole steps of actuation delay, an actuator lag in s, per-coordinate stds of sensor
+    #: noise, a disturbance force and process noise, in the task's units; the noise's seed): see
+    #: maxdt_ros.core.systems.conditions. J* is then :func:`reference` (cached), not the LQR's J
+    actuation_delay: int | None = None
+    actuator_lag: float | None = None
+    sensor_noise: list[float] | float | None = None
+    disturbance: list[float] | float | None = None
+    process_noise: list[float] | float | None = None
+    noise_seed: int | None = None
 
     def build(self) -> System:
         kw = {k: v for k, v in asdict(self).items() if k not in ("system", "params") and v is not None}
@@ -218,7 +232,8 @@ def _cache_dir() -> Path:
 def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGaussianPolicy, dict]:
     """π*_S for the scenario, trained once and cached by a hash of the source task and settings."""
     system = sc.source.build()
-    task = {k: v for k, v in asdict(sc.source).items() if not (k == "observe" and v is None)}  # keys as before observe
+    task = {k: v for k, v in asdict(sc.source).items()
+            if not (k in ("observe",) + CONDITION_KEYS and v is None)}  # keys as before observe
     spec = {"task": task, "policy": asdict(sc.source_policy), "version": 1}
     key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
     env = InProcessEnv(system)
@@ -241,6 +256,48 @@ def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGa
             os.replace(tmp, path)
     j = evaluate(env, pol, starts)
     return pol, {"method": sp.method, "return": j, "lqr_return": j_lqr, "ratio_to_lqr": j / j_lqr, "cache_key": key}
+
+
+# ----------------------------------------------------------------------------- J* reference
+
+_REFERENCES: dict[str, tuple] = {}
+
+
+def reference(sc: Scenario, tsys: System | None = None, cache: bool = True, log=print
+              ) -> tuple[LinearGaussianPolicy, dict]:
+    """The J* policy of the scenario's target: its LQR, or under bench conditions the best linear
+    policy found with full knowledge (:func:`maxdt_ros.core.reference.reference_policy`, on the
+    fixed evaluation starts and their fixed noise), computed once and cached (in memory and beside
+    the source policies) by a hash of the target task, the evaluation starts and σ."""
+    from ..core.reference import reference_policy
+
+    tsys = sc.target.build() if tsys is None else tsys
+    sigma = sc.transfer.sigma
+    if tsys.conditions is None:
+        return lqr_policy(tsys, sigma), {"method": "lqr"}
+    spec = {"task": asdict(sc.target), "evaluation": asdict(sc.evaluation), "sigma": np.asarray(sigma).tolist(),
+            "version": 3}
+    key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+    if key in _REFERENCES:
+        return _REFERENCES[key]
+    path = _cache_dir().parent / "references" / f"{tsys.name}-{key}.npz"
+    base = lqr_policy(tsys, sigma)
+    if cache and path.exists():
+        z = np.load(path)
+        out = (base.with_theta(z["theta"]), json.loads(str(z["info"])))
+    else:
+        eval_starts = tsys.sample_start(np.random.default_rng(sc.evaluation.seed), sc.evaluation.starts)
+        t0 = time.perf_counter()
+        pol, info = reference_policy(tsys, eval_starts, sigma, log=log)
+        info["seconds"] = time.perf_counter() - t0
+        out = (pol, info)
+        if cache:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, theta=pol.theta, info=json.dumps(info))
+            os.replace(tmp, path)
+    _REFERENCES[key] = out
+    return out
 
 
 # ----------------------------------------------------------------------------- one seed
@@ -311,7 +368,7 @@ def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence
     random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma,
                                                 rng_streams(seed)["random_init"], cfg.random_scale)
     probe = InProcessEnv(tsys)
-    star = lqr_policy(tsys, cfg.sigma)
+    star = reference(sc, tsys)[0]  # the LQR; under bench conditions the cached best linear policy
     j_star = evaluate(probe, star, eval_starts)
     j_random = evaluate(probe, random_policy, eval_starts)
     out: dict[str, Any] = {"seed": seed, "j_star": j_star, "theta_star": star.theta.tolist(), "rows": {},
@@ -321,7 +378,8 @@ def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence
     envs = {row: (group.env() if group else InProcessEnv(tsys), InProcessEnv(ssys)) for row in rows}
 
     def one(row):
-        tenv, senv = envs[row]
+        senv = envs[row][1]
+        tenv = metrics.FallCounter(envs[row][0], eval_starts)  # counts the episodes spent and their falls
         t0 = time.perf_counter()
         rngs = rng_streams(seed)
         try:
@@ -329,14 +387,23 @@ def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence
                 with np.errstate(over="ignore", invalid="ignore"):
                     rec = _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_policy,
                                    j_random, line8_episodes, src_states, tgt_states)
-                failure = None
+                failure, first = None, rec["start_episodes"]
             except ValueError as exc:
                 # a mapping that cannot produce θ_T⁽⁰⁾ (diverging reflections) is a failed row: it
                 # keeps the random θ (so it still counts against the others) and says why
-                failure = str(exc)
+                failure, first = str(exc), tenv.falls().size
                 res = policy_gradient(tenv, random_policy, cfg.improve, rngs["improve"], eval_starts=eval_starts)
-                rec = _row_record(tenv, res.eval_returns, line8_episodes, cfg.improve.rollouts, eval_starts,
-                                  random_policy, res.policy, {"failed": True})
+                if row in MODEL_ROWS:  # laid out as the row's other seeds: its traces spent, then PG
+                    rec = _row_record(tenv, res.eval_returns, first, cfg.improve.rollouts, eval_starts,
+                                      random_policy, res.policy, {"failed": True})
+                    if first > 0:
+                        rec["episodes"] = [0] + rec["episodes"]
+                        rec["curve"] = [j_random] + rec["curve"]
+                else:
+                    rec = _row_record(tenv, res.eval_returns, line8_episodes, cfg.improve.rollouts, eval_starts,
+                                      random_policy, res.policy, {"failed": True})
+            # falls: the spent episodes that left the safe box before the first policy, and in all
+            rec["falls"] = tenv.summary(first)
         finally:
             if group:
                 group.leave()
@@ -380,9 +447,11 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
         rec["episodes"] = [0] + rec["episodes"]
         rec["curve"] = [j_random] + rec["curve"]
         return rec
-    if row == MODEL_ROW:
+    if row == "ars":
+        return _ars_row(tenv, cfg, rngs, eval_starts)
+    if row in MODEL_ROWS:
         return _model_lqr_row(tenv, row_config(sc, cfg, DEFAULT_ROW), rngs, random_policy, j_random, eval_starts,
-                              tgt_states)
+                              tgt_states, arx=row == "model_arx")
     kw: dict[str, Any] = {}
     base = row[len("mapped_"):] if row.startswith("mapped_") else row
     cfg = row_config(sc, cfg, row)
@@ -396,7 +465,8 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
         kw["mapping"] = InterStateMapping.load(sc.mapping_files[base])
     elif base == "ideal":
         kw["mapping"] = null_mapping(ssys.state_dim, tsys.state_dim)
-        kw["reflected"] = ideal_reflection(tenv, cfg.sigma)
+        # a reference: no episodes (the unwrapped env: the fall counter counts only spent ones)
+        kw["reflected"] = ideal_reflection(getattr(tenv, "env", tenv), cfg.sigma, reference(sc, tsys)[0])
     else:  # an aligner: the default one (``transfer``), ``paper`` (uma) or another
         name = cfg.aligner["name"] if base == DEFAULT_ROW else _aligner_of(base, cfg)
         if name != cfg.aligner["name"]:
@@ -425,11 +495,14 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
     return rec
 
 
-def _model_lqr_row(tenv, cfg: TransferConfig, rngs, random_policy, j_random, eval_starts, tgt_states) -> dict:
+def _model_lqr_row(tenv, cfg: TransferConfig, rngs, random_policy, j_random, eval_starts, tgt_states,
+                   arx: bool = False) -> dict:
     """No source, no PG to start: the target's n_T alignment traces (the default row's: the same
     trace policy and random stream, or the scenario's target bag), a linear model fitted to them as
-    the dynamics aligner fits its target model, the task's LQR on that model, then the improvement
-    phase. A model that cannot be stabilised is a failed row (ValueError)."""
+    the dynamics aligner fits its target model (``arx``: the delay-aware ARX model of
+    :func:`~maxdt_ros.core.sysid.fit_arx`, its LQR projected to a static gain), the task's LQR on
+    that model, then the improvement phase. A model that cannot be stabilised is a failed row
+    (ValueError)."""
     from ..core.align._linear import fit_dynamics
     from ..core.align.dynamics import DEFAULTS
     from ..core.lqr import model_lqr
@@ -444,15 +517,40 @@ def _model_lqr_row(tenv, cfg: TransferConfig, rngs, random_policy, j_random, eva
         traces, spent = Traces(ro.states, ro.actions), cfg.n_target
     if getattr(traces, "actions", None) is None:
         raise ValueError("model_lqr needs the target traces' actions (the target bag has none)")
-    model = fit_dynamics(traces, tsys, bias=DEFAULTS["bias"], ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
-    pol = lqr_policy(tsys, cfg.sigma, solution=model_lqr(model.F, model.G, model.b, tsys))
+    if arx:
+        from ..core.sysid import arx_lqr, fit_arx
+
+        model = fit_arx(traces, tsys, ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
+        pol = lqr_policy(tsys, cfg.sigma, solution=arx_lqr(model, tsys))
+        info = {"rms": model.rms.tolist(), "samples": model.samples, "order": list(model.order),
+                "cv_error": model.cv_error}
+    else:
+        model = fit_dynamics(traces, tsys, bias=DEFAULTS["bias"], ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
+        pol = lqr_policy(tsys, cfg.sigma, solution=model_lqr(model.F, model.G, model.b, tsys))
+        info = {"rms": model.rms.tolist(), "cond": model.cond, "samples": model.samples}
     res = policy_gradient(tenv, pol, cfg.improve, rngs["improve"], eval_starts=eval_starts)
     rec = _row_record(tenv, res.eval_returns, spent, cfg.improve.rollouts, eval_starts, pol, res.policy,
-                      {"model": {"rms": model.rms.tolist(), "cond": model.cond, "samples": model.samples}})
+                      {"model": info})
     if spent > 0:
         rec["episodes"] = [0] + rec["episodes"]
         rec["curve"] = [j_random] + rec["curve"]
     return rec
+
+
+def _ars_row(tenv, cfg: TransferConfig, rngs, eval_starts) -> dict:
+    """ARS V2-t (:mod:`maxdt_ros.core.ars`, its dev-seed defaults) from θ = 0 on the episode budget of
+    the random and zero rows (improve.iterations × improve.rollouts), evaluated about as often
+    (every ``improve.rollouts`` episodes, rounded to whole iterations), from the baseline stream."""
+    from ..core.ars import ARSConfig, ars
+
+    base = ARSConfig()
+    per = base.episodes_per_iteration
+    every = max(1, round(cfg.improve.rollouts / per))
+    iterations = (cfg.improve.iterations * cfg.improve.rollouts // (per * every)) * every
+    a_cfg = replace(base, iterations=iterations, eval_every=every)
+    res = ars(tenv, a_cfg, rngs["baseline"], eval_starts=eval_starts, sigma=cfg.sigma)
+    first = LinearGaussianPolicy(res.thetas[0], cfg.sigma)
+    return _row_record(tenv, res.eval_returns, 0, per * every, eval_starts, first, res.policy)
 
 
 def _aligner_of(row: str, cfg: TransferConfig) -> str:
@@ -479,9 +577,33 @@ def _bag_traces(sc: Scenario) -> tuple[np.ndarray | None, np.ndarray | None]:
     return out[0], out[1]
 
 
+def best_no_source(runs: list[dict], rows: Sequence[str] | None = None) -> dict | None:
+    """Per seed, the no-source row (of :data:`NO_SOURCE_ROWS` that ran) that reached 2·J* soonest.
+
+    A row that never reached 2·J* is not "best" at its budget: only rows that reached compete.
+    Where none reached, the seed has no best row (``None``) and its episodes are the largest budget
+    of those rows: any of them would need more, so a saving against it is a lower bound
+    (``bound_seeds`` counts them). Returns None where no no-source row ran. ``episodes``,
+    ``reached``, ``rows`` are per seed, in the runs' order.
+    """
+    rows = [r for r in NO_SOURCE_ROWS if r in (rows or runs[0]["rows"])]
+    if not rows:
+        return None
+    e2x, hit = {}, {}
+    for row in rows:
+        res = [metrics.episodes_to_threshold(r["rows"][row]["episodes"], r["rows"][row]["curve"], 2.0 * r["j_star"])
+               for r in runs]
+        e2x[row], hit[row] = [e for e, _ in res], [ok for _, ok in res]
+    episodes, reached, names = metrics.best_reaching(e2x, hit)
+    return {"episodes": episodes.tolist(), "reached": reached.tolist(), "rows": names,
+            "bound_seeds": int((~reached).sum())}
+
+
 def summarise(sc: Scenario, runs: list[dict]) -> dict:
-    """Per row: start/final J, success rate, log₁₀ cost ratio, episodes to 2·J*; per mapping row:
-    paired comparisons with the control at iteration 0. Every entry is ``{mean, ci95, median, n}``."""
+    """Per row: start/final J, success rate, log₁₀ cost ratio, episodes to 2·J*, falls; per row with
+    a source: paired comparisons with the best no-source row of each seed (:func:`best_no_source`),
+    the model-based rows and, where they ran, the control and π*_S as it is. Every entry is
+    ``{mean, ci95, median, n}``."""
     js = np.array([r["j_star"] for r in runs])
     rows = list(runs[0]["rows"])
     out_rows, comparisons = {}, {}
@@ -514,30 +636,45 @@ def summarise(sc: Scenario, runs: list[dict]) -> dict:
             out_rows[row]["cross_procrustes"] = metrics.mean_ci([m["cross_procrustes"] for m in maps])
         if any("timings" in x for x in recs):
             out_rows[row]["align_time"] = metrics.mean_ci([x.get("timings", {}).get("align", 0.0) for x in recs])
-    no_source = [r for r in NO_SOURCE_ROWS if r in rows]
-    best = np.min([e2x_by_row[r] for r in no_source], axis=0) if no_source else None
-    if "control" in rows:
-        for row in rows:
-            if row in BASELINE_ROWS:
-                continue
-            c = {"vs_control": metrics.paired_ci(lcr0["control"], lcr0[row])}
-            if best is not None:
-                # episodes to 2·J*: the best no-source row of each seed minus this row (> 0: saved)
-                c["vs_best_baseline"] = metrics.paired_ci(best, e2x_by_row[row])
-            if MODEL_ROW in rows:
+        if all("falls" in x for x in recs):
+            out_rows[row]["falls"] = {k: metrics.mean_ci([x["falls"][k] for x in recs]) for k in ("to_first", "total")}
+    best = best_no_source(runs, rows)
+    best_summary = None
+    if best is not None:
+        e = np.array(best["episodes"])
+        best_summary = {"episodes_to_2x": {**metrics.mean_ci(e), "reached": int(sum(best["reached"]))},
+                        "rows": best["rows"], "bound_seeds": best["bound_seeds"],
+                        "times_best": {r: best["rows"].count(r) for r in NO_SOURCE_ROWS if r in best["rows"]}}
+        falls = [runs[i]["rows"][r].get("falls") for i, r in enumerate(best["rows"]) if r is not None]
+        if falls and all(f is not None for f in falls):
+            best_summary["falls"] = {k: metrics.mean_ci([f[k] for f in falls]) for k in ("to_first", "total")}
+    for row in rows:
+        if row in BASELINE_ROWS:
+            continue
+        c = {}
+        if "control" in rows:
+            c["vs_control"] = metrics.paired_ci(lcr0["control"], lcr0[row])
+        if best is not None:
+            # episodes to 2·J*: the best no-source row of each seed minus this row (> 0: saved); in
+            # the seeds where no no-source row reached, a lower bound (bound_seeds)
+            c["vs_best_baseline"] = {**metrics.paired_ci(best["episodes"], e2x_by_row[row]),
+                                     "bound_seeds": best["bound_seeds"]}
+        for m in MODEL_ROWS:
+            if m in rows:
                 # episodes to 2·J*: the model-based row minus this row (> 0: this row got there sooner)
-                c["vs_model_lqr"] = metrics.paired_ci(e2x_by_row[MODEL_ROW], e2x_by_row[row])
-            if "source_as_is" in rows:
-                c["vs_source_as_is"] = metrics.paired_ci(lcr0[row], lcr0["source_as_is"])
-            if "oracle" in rows:
-                rf = metrics.realised_fraction(j0[row], j0["control"], j0["oracle"])
-                c["realised_fraction"] = metrics.mean_ci(rf[np.isfinite(rf)]) if np.isfinite(rf).any() else \
-                    {"mean": float("nan"), "ci95": float("nan"), "median": float("nan"), "n": 0}
-            comparisons[row] = c
+                c[f"vs_{m}"] = metrics.paired_ci(e2x_by_row[m], e2x_by_row[row])
+        if "source_as_is" in rows:
+            c["vs_source_as_is"] = metrics.paired_ci(lcr0[row], lcr0["source_as_is"])
+        if "oracle" in rows and "control" in rows:
+            rf = metrics.realised_fraction(j0[row], j0["control"], j0["oracle"])
+            c["realised_fraction"] = metrics.mean_ci(rf[np.isfinite(rf)]) if np.isfinite(rf).any() else \
+                {"mean": float("nan"), "ci95": float("nan"), "median": float("nan"), "n": 0}
+        comparisons[row] = c
     return {
         "kind": sc.kind, "source": sc.source.system, "target": sc.target.system, "seeds": len(runs),
         "j_star": float(js.mean()), "default_aligner": sc.transfer.aligner["name"],
         "default_row": DEFAULT_ROW, "default_line8": {**DEFAULT_LINE8, **(sc.default or {})},
         "line8_curriculum": list(line8_config(sc).init_horizons), "rows": out_rows, "comparisons": comparisons,
+        "best_no_source": best_summary,
         "failures": {row: sum(row in r["failures"] for r in runs) for row in rows},
     }

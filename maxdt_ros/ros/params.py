@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 __all__ = ["ParameterError", "Param", "declare_and_read", "help_text", "positive", "nonnegative", "one_of",
+           "rate", "period", "period_or_zero", "timer_period", "MIN_TIMER_PERIOD_S", "MAX_TIMER_PERIOD_S",
            "READ_ONLY_NOTE", "closest_name", "refuse_undeclared", "refuse_sim_time", "check_parameters",
            "parameters_checked", "expand_path", "plain_text"]
 
@@ -80,6 +81,51 @@ def positive(v) -> str | None:
 
 def nonnegative(v) -> str | None:
     return None if math.isfinite(v) and v >= 0 else "must be a finite number >= 0"
+
+
+#: the shortest timer period a node accepts (s): a Python timer cannot keep up with more than about
+#: 10 kHz, and a period that rounds to 0 ns would fire without a pause
+MIN_TIMER_PERIOD_S = 1e-4
+#: the longest (s, about 11.6 days): rclpy keeps a timer's period in int64 nanoseconds (at most 292
+#: years, or ``create_timer`` raises a TypeError), and a longer period is a typo, not a wish
+MAX_TIMER_PERIOD_S = 1e6
+
+
+def rate(v) -> str | None:
+    """A timer's rate (Hz): its period 1/v within [MIN_TIMER_PERIOD_S, MAX_TIMER_PERIOD_S]."""
+    if not (math.isfinite(v) and v > 0):
+        return "must be a finite number > 0"
+    if not 1.0 / MAX_TIMER_PERIOD_S <= v <= 1.0 / MIN_TIMER_PERIOD_S:
+        return f"must be between {1.0 / MAX_TIMER_PERIOD_S:g} and {1.0 / MIN_TIMER_PERIOD_S:g} Hz (a timer's rate)"
+    return None
+
+
+def period(v) -> str | None:
+    """A timer's period (s) within [MIN_TIMER_PERIOD_S, MAX_TIMER_PERIOD_S]."""
+    if not (math.isfinite(v) and v > 0):
+        return "must be a finite number > 0"
+    if not MIN_TIMER_PERIOD_S <= v <= MAX_TIMER_PERIOD_S:
+        return f"must be between {MIN_TIMER_PERIOD_S:g} and {MAX_TIMER_PERIOD_S:g} s (a timer's period)"
+    return None
+
+
+def period_or_zero(v) -> str | None:
+    """0 (no timer) or a timer's period (:func:`period`)."""
+    if math.isfinite(v) and v == 0:
+        return None
+    problem = period(v)
+    return None if problem is None else problem.replace("must be", "must be 0 or", 1)
+
+
+def timer_period(name: str, value, period_s: float, what: str = "") -> float:
+    """``period_s``, the timer period that parameter ``name`` = ``value`` gives (with ``what``: how),
+    or a :class:`ParameterError` naming both when it is outside [MIN_TIMER_PERIOD_S,
+    MAX_TIMER_PERIOD_S] (for a period that depends on more than one value, e.g. dt / realtime_factor)."""
+    if not (math.isfinite(period_s) and MIN_TIMER_PERIOD_S <= period_s <= MAX_TIMER_PERIOD_S):
+        raise ParameterError(f"parameter '{name}' = {value!r}: gives a timer period of {period_s:g} s"
+                             f"{' (' + what + ')' if what else ''}; it must be between {MIN_TIMER_PERIOD_S:g} "
+                             f"and {MAX_TIMER_PERIOD_S:g} s")
+    return period_s
 
 
 def one_of(*choices: str) -> Callable[[Any], str | None]:

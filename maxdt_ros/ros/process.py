@@ -23,6 +23,7 @@ from __future__ import annotations
 import ctypes
 import errno
 import fcntl
+import functools
 import os
 import signal
 import subprocess
@@ -32,7 +33,7 @@ from pathlib import Path
 from typing import Iterable, Mapping, Sequence
 
 __all__ = ["node_command", "node_env", "NodeProcess", "claim_domain", "choose_domain", "domain_ports", "DomainClaim",
-           "stop_all", "NODE_MODULES"]
+           "stop_all", "NODE_MODULES", "exit_now"]
 
 #: executable name -> module run with ``python -m``
 NODE_MODULES = {
@@ -112,31 +113,44 @@ def node_env(domain_id: int | None = None, *, base: Mapping[str, str] | None = N
     return env
 
 
-def _child_setup() -> None:  # pragma: no cover - runs in the child
+def _child_setup(parent: int | None = None, hold_signals: bool = False) -> None:  # pragma: no cover - in the child
     # a node must stop on SIGINT even where this process inherited SIGINT/SIGQUIT as ignored (a
     # background job of a non-interactive shell): ignored dispositions survive exec
     for sig in (signal.SIGINT, signal.SIGQUIT):
         signal.signal(sig, signal.SIG_DFL)
+    if hold_signals:
+        # a node executable: SIGINT/SIGTERM stay pending (the mask survives exec) until the node
+        # package has its start-up handler (maxdt_ros.ros.nodes), so one that arrives while the
+        # interpreter itself starts is a quiet exit, not a KeyboardInterrupt traceback from site.py
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         PR_SET_PDEATHSIG = 1
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except Exception:  # noqa: BLE001 - best effort, Linux only
-        pass
+        return
+    if parent is not None and os.getppid() != parent:
+        # the parent died between the fork and the prctl: no SIGTERM will ever come, so go now
+        os._exit(1)
 
 
 class NodeProcess:
-    """One node (or any command) as a child process in its own process group."""
+    """One node (or any command) as a child process in its own process group. ``node``: the
+    command is a node executable of this package (:func:`node_command`), which takes SIGINT and
+    SIGTERM held back from the fork until its start-up handler is in place."""
 
     def __init__(self, name: str, cmd: Sequence[str], *, env: Mapping[str, str] | None = None,
-                 log_path: str | os.PathLike | None = None, cwd: str | os.PathLike | None = None) -> None:
+                 log_path: str | os.PathLike | None = None, cwd: str | os.PathLike | None = None,
+                 node: bool = False) -> None:
         self.name = name
         self.cmd = list(cmd)
         self.log_path = Path(log_path) if log_path is not None else None
         self._log = open(self.log_path, "ab") if self.log_path is not None else subprocess.DEVNULL
         self.proc = subprocess.Popen(self.cmd, env=dict(env) if env is not None else None, cwd=cwd,
                                      stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True, preexec_fn=_child_setup if sys.platform == "linux" else None)
+                                     start_new_session=True,
+                                     preexec_fn=functools.partial(_child_setup, os.getpid(), node)
+                                     if sys.platform == "linux" else None)
         self.pid = self.proc.pid
         self.started = time.monotonic()
         self.stop_signal: str | None = None
@@ -371,3 +385,33 @@ def claim_domain(lo: int = 10, hi: int = 101, avoid: Iterable[int] = ()) -> Doma
         return DomainClaim(d, fd)
     raise RuntimeError(f"no free ROS_DOMAIN_ID in [{lo}, {hi}]: every lock in {_DOMAIN_DIR} is held or a DDS "
                        f"participant is on the domain" + (f" (participants on {in_use})" if in_use else ""))
+
+
+def exit_now(rc: int, *, destroy_ros: bool = False) -> None:
+    """Leave the process at once, its output flushed and logging shut down: Python's finalization
+    (module teardown, rclpy's C++ static destructors) puts SIGINT's and SIGTERM's default actions
+    back, so the rest of a burst of signals killed a process that had stopped cleanly (-2 or -15).
+    Call it only once everything is written and closed (bags, results, checkpoints).
+
+    ``destroy_ros``: destroy rclpy's default context first (rmw_context_fini), so the DDS
+    participant says goodbye to its peers, which an ``os._exit`` alone skips (a peer's reliable
+    writer then waited for the vanished reader: a foreign robot took over 30 s to stop)."""
+    import logging
+
+    if destroy_ros:
+        try:
+            from rclpy.utilities import get_default_context
+
+            get_default_context().destroy()
+        except Exception:  # noqa: BLE001 - not initialised, or already gone
+            pass
+    try:
+        logging.shutdown()
+    except Exception:  # noqa: BLE001
+        pass
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # noqa: BLE001
+            pass
+    os._exit(rc)

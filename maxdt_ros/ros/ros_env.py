@@ -102,6 +102,10 @@ def compare_description(system: System, desc: dict) -> list[str]:
     mine = None if getattr(system, "observation", None) is None else system.observation.describe(type(system))
     if desc.get("observe") != mine:  # the sensor convention (core.systems.observe), composed
         diffs.append(both("observe", desc.get("observe"), mine))
+    c = getattr(system, "conditions", None)
+    mine = None if c is None else c.describe()
+    if desc.get("conditions") != mine:  # the bench conditions (core.systems.conditions)
+        diffs.append(both("conditions", desc.get("conditions"), mine))
     return diffs
 
 

@@ -18,7 +18,7 @@ a row of the scenario's ``mapping_files`` (or ``mapped_<that row>``)
     that InterStateMapping file.
 
 The PG baselines (``random``, ``zero``) are the baseline learner's (``baseline_init``);
-``budget_matched`` and ``ideal`` have no graph path.
+``budget_matched``, the model-based rows and ``ideal`` have no graph path.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def resolve_row(sc, row: str) -> GraphRow:
     if row in suite.NO_GRAPH_ROWS or (row.startswith("mapped_") and base in (
             "control", "source_as_is", suite.DEFAULT_ROW, suite.PAPER_ROW, "ideal")):
         raise ValueError(f"row {row!r} has no graph path (the PG baselines are the baseline learner's: "
-                         f"baseline_init random | zero; model_lqr and ideal are in-process only); graph rows: {', '.join(graph_rows(sc))}")
+                         f"baseline_init random | zero; model_lqr, model_arx and ideal are in-process only); graph rows: {', '.join(graph_rows(sc))}")
     cfg = suite.row_config(sc, cfg, row)
     if base in ("control", "source_as_is"):
         return GraphRow(row, cfg, "control")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["goal", "state_label", "action_label", "check_states", "check_actions", "check_distinct",
-           "check_fit", "check_goal_map", "NEVER", "WEAK", "ILL_CONDITIONED"]
+           "check_fit", "check_goal_map", "check_goal_region", "NEVER", "WEAK", "ILL_CONDITIONED", "FAR"]
 
 #: a coordinate whose standard deviation is at most this fraction of its scale never moved
 NEVER = 1e-9
@@ -23,6 +23,9 @@ NEVER = 1e-9
 WEAK = 1e-3
 #: a least-squares design whose (column-scaled) condition number exceeds this is ill-conditioned
 ILL_CONDITIONED = 1e6
+#: a position coordinate whose median distance from the goal exceeds this many start half-widths sits far
+#: from it (a hinge measured from hanging: 31 for the cart-pole's θ at π; the test robots' excitation: under 3)
+FAR = 10.0
 
 
 def goal(system, dim: int) -> np.ndarray:
@@ -143,4 +146,48 @@ def check_goal_map(mapping, source_goal: np.ndarray, target_goal: np.ndarray) ->
     if err > 1e-9 * scale:
         out.append(f"the mapping takes the source goal to {np.round(mapping.to_target(source_goal), 6).tolist()}, "
                    f"not the target goal {target_goal.tolist()} (off by {err:.3g})")
+    return out
+
+
+def _rates(names) -> set[int]:
+    names = list(names)
+    return {names.index(n + suf) for n in names for suf in ("_dot", "_rate") if n + suf in names}
+
+
+def check_goal_region(states: np.ndarray, system, side: str) -> list[str]:
+    """Warnings, by coordinate, for recorded states in another convention than the task's: a position
+    coordinate whose median distance from the goal is over :data:`FAR` start half-widths (a joint whose
+    zero is not the task's: a hinge measured from hanging), and an angle that jumps by about a period
+    (2π) between consecutive states (wrapped inside the traces: about ±π from where it should be)."""
+    x = np.asarray(states, dtype=np.float64)
+    if system is None or x.ndim != 3 or x.shape[2] != len(getattr(system, "state_names", ()) or ()):
+        return []
+    m = x.shape[2]
+    g = goal(system, m)
+    half = np.asarray(getattr(system, "start_spread", np.zeros(m)), dtype=np.float64)
+    out = []
+    flat = x.reshape(-1, m)
+    flat = flat[np.all(np.isfinite(flat), axis=1)]  # traces of any length: the NaN padding left out
+    if not flat.size:
+        return []
+    angles = list(getattr(system, "angle_indices", ()) or ())
+    periods = list(getattr(system, "angle_periods", ()) or ())
+    rates = _rates(system.state_names)
+    for i in range(m):
+        if i in rates or not half.shape == (m,) or half[i] <= 0:
+            continue
+        med = float(np.median(np.abs(flat[:, i] - g[i])))
+        if med > FAR * half[i]:
+            out.append(f"{state_label(system, i, side)} sits far from the task's goal: median |{system.state_names[i]}"
+                       f" - {g[i]:.6g}| = {med:.3g} ({med / half[i]:.3g} start half-widths of {half[i]:.3g}); is the "
+                       f"recorded zero the task's (an offset: --joints <joint>:offset=<its reading at the goal>)?")
+    for j, i in enumerate(angles):
+        period = float(periods[j]) if j < len(periods) else 2 * np.pi
+        d = np.abs(np.diff(x[:, :, i], axis=1))
+        jumps = int(np.sum(d > 0.5 * period))
+        if jumps:
+            out.append(f"{state_label(system, i, side)} jumps by about {period:.3g} (a full turn) in {jumps} of "
+                       f"{d.size} steps: the angle is wrapped inside the traces, about ±{0.5 * period:.3g} from the "
+                       f"task's goal {g[i]:.6g}; is the recorded zero or sign the task's (--joints "
+                       f"<joint>:offset=...:sign=-1)?")
     return out

@@ -14,9 +14,10 @@ from . import Traces
 from ..mapping import InterStateMapping
 
 __all__ = ["LinearModel", "fit_dynamics", "vec", "unvec", "flip_sign", "fix_scale", "mapping_from_chi",
-           "frob_distance", "start_std", "state_std"]
+           "frob_distance", "start_std", "state_std", "scaled_pinv", "PINV_RCOND"]
 
-#: χ_S⁺ ignores directions that χ_S maps with less than this fraction of its largest gain
+#: χ_S⁺ ignores directions that χ_S maps with less than this fraction of its largest gain, measured in
+#: the tasks' own scales (:func:`scaled_pinv`: start spreads), never in the units a robot reports in
 PINV_RCOND = 1e-2
 
 _FLOOR = 1e-9
@@ -69,10 +70,11 @@ def fit_dynamics(traces: Traces, system=None, *, use_actions: bool = True, bias:
     The regression is on s − goal (better conditioned for a goal off the origin); ``b`` is returned
     for the raw state, ``ds/dt ≈ F s + G a + b``.
     """
-    s = traces.states
-    n, h1, m = s.shape
-    x = s[:, :-1].reshape(-1, m)
-    y = (s[:, 1:] - s[:, :-1]).reshape(-1, m) / _step(system)
+    if not isinstance(traces, Traces):
+        traces = Traces(traces.states, getattr(traces, "actions", None))
+    m = traces.states.shape[2]
+    x, a_all, x1 = traces.step_pairs()  # every step, of traces of any length
+    y = (x1 - x) / _step(system)
     sel = None
     goal = np.asarray(getattr(system, "goal", None) if getattr(system, "goal", None) is not None else np.zeros(m),
                       dtype=np.float64)
@@ -90,7 +92,7 @@ def fit_dynamics(traces: Traces, system=None, *, use_actions: bool = True, bias:
     if use_actions:
         if traces.actions is None:
             raise ValueError("the dynamics fit needs the traces' actions (Traces.actions is None)")
-        a = traces.actions.reshape(-1, traces.actions.shape[2])
+        a = a_all
         if sel is not None:
             a = a[sel]
         limit = getattr(system, "action_limit", None)
@@ -120,7 +122,7 @@ def fit_dynamics(traces: Traces, system=None, *, use_actions: bool = True, bias:
 
 def state_std(traces: Traces) -> np.ndarray:
     """Per-coordinate standard deviation of every trace state (floored)."""
-    s = traces.states.reshape(-1, traces.states.shape[2])
+    s = traces.state_points() if isinstance(traces, Traces) else traces.states.reshape(-1, traces.states.shape[2])
     sd = s.std(axis=0)
     return np.maximum(sd, max(float(sd.max()), 1.0) * 1e-6)
 
@@ -133,6 +135,27 @@ def start_std(traces: Traces, system=None) -> np.ndarray:
     s0 = traces.states[:, 0]
     sd = s0.std(axis=0) if s0.shape[0] > 1 else np.abs(s0[0])
     return np.maximum(sd, max(float(np.max(sd)), 1.0) * 1e-6)
+
+
+def scaled_pinv(M: np.ndarray, row_scale=None, col_scale=None, rcond: float | None = None) -> np.ndarray:
+    """M⁺ computed in scaled coordinates: ``D_c pinv(D_r⁻¹ M D_c, rcond) D_r⁻¹``.
+
+    M maps column-space vectors (typical size ``col_scale``) to row-space vectors (``row_scale``).
+    A plain pseudo-inverse weighs its least squares and cuts its small singular values in raw
+    units, so a coordinate reported in mm instead of m (a 1000× larger entry) decides what is cut;
+    in scaled coordinates the cut and the least squares are relative to each coordinate's own size
+    and the result is equivariant under a change of units, order or sign of either side
+    (M → P_r M P_c⁻¹ gives M⁺ → P_c M⁺ P_r⁻¹ for signed, scaled permutations P whose scales the
+    given scales follow). ``None``: scale 1. ``rcond`` None: the exact pseudo-inverse (numpy's default).
+    """
+    M = np.asarray(M, dtype=np.float64)
+    r = np.ones(M.shape[0]) if row_scale is None else np.asarray(row_scale, dtype=np.float64)
+    c = np.ones(M.shape[1]) if col_scale is None else np.asarray(col_scale, dtype=np.float64)
+    if r.shape != (M.shape[0],) or c.shape != (M.shape[1],) or not (np.all(r > 0) and np.all(c > 0)):
+        raise ValueError(f"scaled_pinv: expected positive scales of lengths {M.shape}, got {r.shape} and {c.shape}")
+    Ms = M / r[:, None] * c[None, :]
+    P = np.linalg.pinv(Ms) if rcond is None else np.linalg.pinv(Ms, rcond=rcond)
+    return P * c[:, None] / r[None, :]
 
 
 def flip_sign(chi: np.ndarray) -> np.ndarray:
@@ -154,7 +177,7 @@ def fix_scale(chi: np.ndarray, source_spread: np.ndarray, target_spread: np.ndar
     spreads more than the source's own start states (the largest ratio of standard deviations is 1).
     Returns (scaled χ, factor).
     """
-    pinv = np.linalg.pinv(chi, rcond=PINV_RCOND)  # the χ_S⁺ the mapping will have
+    pinv = scaled_pinv(chi, target_spread, source_spread, PINV_RCOND)  # the χ_S⁺ the mapping will have
     cov = (pinv * target_spread**2) @ pinv.T  # cov of χ⁺ y₀, y₀ with independent coordinates
     ratio = np.sqrt(np.maximum(np.diag(cov), 0.0)) / source_spread
     r = float(ratio.max())
@@ -163,15 +186,21 @@ def fix_scale(chi: np.ndarray, source_spread: np.ndarray, target_spread: np.ndar
     return chi * r, r  # χ⁺ scales by 1/r
 
 
-def mapping_from_chi(chi: np.ndarray, metadata: dict, source_offset=None, target_offset=None) -> InterStateMapping:
+def mapping_from_chi(chi: np.ndarray, metadata: dict, source_offset=None, target_offset=None, *,
+                     source_scale=None, target_scale=None) -> InterStateMapping:
     """An InterStateMapping with χ_S = ``chi``, χ_S⁺ = pinv χ_S, and a latent factorisation.
 
     ``source_offset`` / ``target_offset`` (the goals): y − g_T = χ (x − g_S), so goal maps to goal.
 
-    χ_S⁺ is the pseudo-inverse cut at :data:`PINV_RCOND`: a direction χ_S maps with under 1 % of
-    its largest gain is no correspondence, and inverting it would send target start states
-    hundreds of times out of the source's range (measured: entries of 500-800 in χ_S⁺ from
-    entries of 0.002 in χ_S, and a reflection far outside the source's start box).
+    χ_S⁺ is the pseudo-inverse cut at :data:`PINV_RCOND` in the tasks' own scales
+    (``source_scale`` / ``target_scale``, the aligners pass :func:`start_std`; see
+    :func:`scaled_pinv`): a direction χ_S maps with under 1 % of its largest gain, start box to
+    start box, is no correspondence, and inverting it would send target start states hundreds of
+    times out of the source's range (measured: entries of 500-800 in χ_S⁺ from entries of 0.002 in
+    χ_S, and a reflection far outside the source's start box). In raw units the cut depended on
+    the units a robot reports in: a cart-pole reporting the cart in mm had its angle coordinates cut
+    and its mapped policy ignored the pole angle (cp_to_cp quick, dev seed 1000: success 0, 1.0 in SI).
+    The latent factorisation is unchanged (the raw SVD).
 
     α_s, α_t come from the thin SVD χ = U Σ Vᵀ (d = rank): α_s = V, α_t = pinv(Σ Uᵀ)ᵀ … chosen so
     that pinv(α_tᵀ) α_sᵀ = χ and embed_source(x) = Vᵀx, embed_target(y) = Σ⁻¹Uᵀy agree on
@@ -186,7 +215,8 @@ def mapping_from_chi(chi: np.ndarray, metadata: dict, source_offset=None, target
     alpha_s = Vt.T  # (m_S, d)
     alpha_t = U / s  # (m_T, d): pinv(alpha_tᵀ) = U diag(s), so pinv(alpha_tᵀ) alpha_sᵀ = χ
     meta = {"source_dim": m_s, "target_dim": m_t, "d": d, **metadata}
-    return InterStateMapping(chi, np.linalg.pinv(chi, rcond=PINV_RCOND), alpha_s, alpha_t, metadata=meta,
+    pinv = scaled_pinv(chi, target_scale, source_scale, PINV_RCOND)
+    return InterStateMapping(chi, pinv, alpha_s, alpha_t, metadata=meta,
                              source_offset=source_offset, target_offset=target_offset)
 
 

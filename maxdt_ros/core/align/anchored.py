@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import AlignContext, Traces, _checks, register, with_defaults
-from ._linear import mapping_from_chi
+from ._linear import mapping_from_chi, start_std
 
 DEFAULTS = {"pairs": None, "prior": "dynamics", "dynamics": None, "weight": 1e6}
 
@@ -131,7 +131,8 @@ def align_anchored(source: Traces, target: Traces, params: dict, context: AlignC
         raise ValueError("aligner anchored: the anchors give χ = 0 (every pair has scale 0?)")
     meta["anchor_residual"] = float(np.linalg.norm(A @ v - b) / max(np.linalg.norm(b), 1e-300))
     meta.update({"source_domain": getattr(ss, "name", "source"), "target_domain": getattr(ts, "name", "target"),
-                 "n_source": int(source.states.shape[0] * source.states.shape[1]),
-                 "n_target": int(target.states.shape[0] * target.states.shape[1]),
+                 "n_source": int(source.state_points().shape[0]),
+                 "n_target": int(target.state_points().shape[0]),
                  "feature_map": "state", "procrustes": float("nan")})
-    return mapping_from_chi(chi, meta, source_offset=_checks.goal(ss, m_s), target_offset=_checks.goal(ts, m_t))
+    return mapping_from_chi(chi, meta, source_offset=_checks.goal(ss, m_s), target_offset=_checks.goal(ts, m_t),
+                            source_scale=start_std(source, ss), target_scale=start_std(target, ts))

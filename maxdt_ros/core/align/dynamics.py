@@ -57,8 +57,8 @@ import numpy as np
 import scipy.linalg
 
 from . import AlignContext, Traces, _checks, register, with_defaults
-from ._linear import (PINV_RCOND, LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, start_std,
-                      state_std, unvec, vec)
+from ._linear import (PINV_RCOND, LinearModel, fit_dynamics, fix_scale, flip_sign, mapping_from_chi, scaled_pinv,
+                      start_std, state_std, unvec, vec)
 
 #: G_T⁺ ignores input directions the fitted G_T maps with under this fraction of its largest gain: the
 #: quadrotor's collective thrust (held at hover) is fitted as a column of noise (1e-5 of the others),
@@ -200,7 +200,7 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
     if mode == "auto":
         mode = "intertwine" if _same_domain(source, target, context) else "feasible"
     select = p["select"]
-    if select == "auto":  # measured on dev seeds 1000-1004 (benchmarks/bench_aligners.py, README "Aligners")
+    if select == "auto":  # measured on dev seeds 1000-1004 (benchmarks/bench_aligners.py, docs/method.md "Aligners")
         select = "isometry" if mode == "intertwine" else "lqr_ratio"
     bias, ridge = bool(p["bias"]), float(p["ridge"])
     region = None if p["region"] is None else float(p["region"])
@@ -217,8 +217,8 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
 
     # whitened coordinates: x̃ = x / σ_S, ỹ = y / σ_T, actions by their standard deviations
     ds, dt_ = state_std(source), state_std(target)
-    da_s = np.maximum(source.actions.reshape(-1, k_s).std(axis=0), 1e-9)
-    da_t = np.maximum(target.actions.reshape(-1, k_t).std(axis=0), 1e-9)
+    da_s = np.maximum(source.step_pairs()[1].std(axis=0), 1e-9)
+    da_t = np.maximum(target.step_pairs()[1].std(axis=0), 1e-9)
     Fs = ms.F * ds[None, :] / ds[:, None]
     Gs = ms.G * da_s[None, :] / ds[:, None]
     Ft = mt.F * dt_[None, :] / dt_[:, None]
@@ -240,6 +240,8 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
     else:
         action_pieces = None
     xs = (source.states - g_s) / ds  # about the goal: the reflection's motion relative to where it ends
+    if source.lengths is not None:  # traces of any length: the padding adds nothing to ∫ x xᵀ dt
+        xs = np.where(source.state_mask()[:, :, None], xs, 0.0)
     step = float(getattr(ss, "dt", 1.0) or 1.0)
     L = _sqrt_psd(step * np.einsum("nti,ntj->ij", xs[:, :-1], xs[:, :-1]) / xs.shape[0])  # ∫ x xᵀ dt
     L0 = _sqrt_psd(np.einsum("ni,nj->ij", xs[:, 0], xs[:, 0]) / xs.shape[0])  # E x₀ x₀ᵀ
@@ -267,7 +269,13 @@ def dynamics_objective(source: Traces, target: Traces, params: dict, context: Al
             rho = float(p["rho"]) * np.trace(cost) / max(np.trace(H), 1e-300)
             H = cost + rho * H
     meta["select"] = select
-    return {"H": H, "B": B, "ds": ds, "dt": dt_, "mode": mode, "select": select, "meta": meta, "params": p,
+    # the tasks' own scales (start spreads, action limits): the pseudo-inverses that hand π*_S over are
+    # taken in them (_linear.scaled_pinv), so what they cut does not depend on the units a robot reports in
+    lim_s, lim_t = getattr(ss, "action_limit", None), getattr(ts, "action_limit", None)
+    scales = {"source": start_std(source, ss), "target": start_std(target, ts),
+              "source_action": da_s if lim_s is None else np.asarray(lim_s, float),
+              "target_action": da_t if lim_t is None else np.asarray(lim_t, float)}
+    return {"H": H, "scales": scales, "B": B, "ds": ds, "dt": dt_, "mode": mode, "select": select, "meta": meta, "params": p,
             "source_model": ms, "target_model": mt, "closed_loop": Fcl_raw, "action_pieces": action_pieces,
             "warnings": warnings, "goals": (g_s, g_t)}
 
@@ -277,14 +285,15 @@ def _check_inputs(source: Traces, target: Traces, ss, ts) -> list[str]:
     out: list[str] = []
     for tr, sys_, side in ((source, ss, "source"), (target, ts, "target")):
         key = "G_S" if side == "source" else "G_T"
+        s_steps, a_steps, _ = tr.step_pairs()
         out += _checks.check_actions(
-            "dynamics", tr.actions, sys_, side,
+            "dynamics", a_steps, sys_, side,
             f"the fitted input matrix {key} would be 0, and the criterion (χ G_S = G_T C) push χ away from the "
             f"correspondence with an action map of 0",
             f"its column of {key} is not identified (confounded with the fit's bias); the action map's "
             f"{'column' if side == 'source' else 'row'} for it is a guess")
         m, k = tr.states.shape[2], tr.actions.shape[2]
-        sa = np.concatenate([tr.states[:, :-1].reshape(-1, m), tr.actions.reshape(-1, k)], axis=1)
+        sa = np.concatenate([s_steps, a_steps], axis=1)
         need = m + k + 1
         out += _checks.check_distinct("dynamics", sa, side, need, f"(s, a) samples (for {need} coefficients per state)",
                                       want=4 * need)
@@ -334,7 +343,8 @@ def _maps_of(chi: np.ndarray, obj: dict) -> dict:
 
     ``target_model`` / ``source_model``: ``ds/dt ≈ F s + G a + b`` fitted to each domain's traces.
     ``action_map`` (intertwine): C = G_T⁺ χ G_S (k_T × k_S), so that χ G_S ≈ G_T C: a_T = C a_S
-    (G_T⁺ cut at :data:`G_RCOND`, as for ``reflection_gain``);
+    (G_T⁺ cut at :data:`G_RCOND` in the target's start-spread and action-limit units, as for
+    ``reflection_gain``);
     ``action_map_residual`` is ‖χ G_S − G_T C‖_F / ‖χ G_S‖_F.
     ``reflection_gain`` (feasible): K_T = G_T⁺ (χ F_S^cl − F_T χ) χ⁺ (k_T × m_T), the gain with which
     the fitted target model follows y = χ x of π*_S's closed loop ẋ = F_S^cl x, applied to target
@@ -343,7 +353,8 @@ def _maps_of(chi: np.ndarray, obj: dict) -> dict:
     """
     ms, mt = obj["source_model"], obj["target_model"]
     out: dict = {"target_model": _model_dict(mt), "source_model": _model_dict(ms)}
-    Gp = np.linalg.pinv(mt.G, rcond=G_RCOND)
+    sc = obj["scales"]
+    Gp = scaled_pinv(mt.G, sc["target"], sc["target_action"], G_RCOND)
     if obj["mode"] == "intertwine":
         cg = chi @ ms.G
         C = Gp @ cg
@@ -352,7 +363,7 @@ def _maps_of(chi: np.ndarray, obj: dict) -> dict:
     Fcl = obj.get("closed_loop")
     if obj["mode"] == "feasible" and Fcl is not None:
         D = chi @ Fcl - mt.F @ chi
-        out["reflection_gain"] = (Gp @ D @ np.linalg.pinv(chi, rcond=PINV_RCOND)).tolist()
+        out["reflection_gain"] = (Gp @ D @ scaled_pinv(chi, sc["target"], sc["source"], PINV_RCOND)).tolist()
         out["reflection_residual"] = float(np.linalg.norm(D - mt.G @ (Gp @ D))
                                            / max(np.linalg.norm(chi @ Fcl), 1e-300))
     return out
@@ -385,8 +396,9 @@ def align_dynamics(source: Traces, target: Traces, params: dict, context: AlignC
                         f"of χ F_S^cl − F_T χ is outside the range of G_T (reflection_gain is a least-squares guess)")
     meta["warnings"] = warnings
     meta.update({"source_domain": getattr(ss, "name", "source"), "target_domain": getattr(ts, "name", "target"),
-                 "n_source": int(source.states.shape[0] * source.states.shape[1]),
-                 "n_target": int(target.states.shape[0] * target.states.shape[1]),
+                 "n_source": int(source.state_points().shape[0]),
+                 "n_target": int(target.state_points().shape[0]),
                  "feature_map": "state", "procrustes": float("nan")})
     g_s, g_t = obj["goals"]
-    return mapping_from_chi(chi, meta, source_offset=g_s, target_offset=g_t)
+    return mapping_from_chi(chi, meta, source_offset=g_s, target_offset=g_t,
+                            source_scale=obj["scales"]["source"], target_scale=obj["scales"]["target"])

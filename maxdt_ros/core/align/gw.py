@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import AlignContext, Traces, _checks, register, with_defaults
-from ._linear import mapping_from_chi
+from ._linear import mapping_from_chi, start_std
 
 DEFAULTS = {"n_points": 200, "features": "state", "standardize": True, "loss": "square_loss",
             "epsilon": 0.0, "ridge": 1e-8, "seed": 0, "max_iter": 1000}
@@ -24,14 +24,12 @@ DEFAULTS = {"n_points": 200, "features": "state", "standardize": True, "loss": "
 
 def _points(tr: Traces, features: str, dt: float, n: int, rng: np.random.Generator):
     """States (and their features for the distances), sub-sampled to ``n`` points without replacement."""
-    s = tr.states
-    m = s.shape[2]
     if features == "state":
-        x = s.reshape(-1, m)
+        x = tr.state_points()  # every trace, of any length
         f = x
     elif features == "state_delta":  # (s, (s′ − s)/dt): the local motion as well as the place
-        x = s[:, :-1].reshape(-1, m)
-        f = np.concatenate([x, (s[:, 1:] - s[:, :-1]).reshape(-1, m) / dt], axis=1)
+        x, _, x1 = tr.step_pairs()
+        f = np.concatenate([x, (x1 - x) / dt], axis=1)
     else:
         raise ValueError(f"aligner gw: features must be 'state' or 'state_delta', got {features!r}")
     if x.shape[0] > n:
@@ -85,4 +83,5 @@ def align_gw(source: Traces, target: Traces, params: dict, context: AlignContext
             "gw_cost": gw_cost, "procrustes": float("nan"), "warnings": warnings}
     if not np.all(np.isfinite(chi)) or not np.any(chi):
         raise ValueError("aligner gw: the coupling gave no usable least-squares map")
-    return mapping_from_chi(chi, meta, source_offset=g_s, target_offset=g_t)
+    return mapping_from_chi(chi, meta, source_offset=g_s, target_offset=g_t,
+                            source_scale=start_std(source, ss), target_scale=start_std(target, ts))

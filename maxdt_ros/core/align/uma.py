@@ -23,8 +23,8 @@ def align_uma(source: Traces, target: Traces, params: dict, context: AlignContex
     ss, ts = context.source_system, context.target_system
     g_s = _checks.goal(ss, source.states.shape[2])
     g_t = _checks.goal(ts, target.states.shape[2])
-    Xs = source.states[:, ::stride].reshape(-1, source.states.shape[2]) - g_s
-    Xt = target.states[:, ::stride].reshape(-1, target.states.shape[2]) - g_t
+    Xs = source.state_points(stride) - g_s  # every trace, of any length
+    Xt = target.state_points(stride) - g_t
     warnings: list[str] = []
     if isinstance(p["k"], int) and not isinstance(p["k"], bool):
         for X, side in ((Xs, "source"), (Xt, "target")):

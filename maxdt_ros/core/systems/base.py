@@ -79,6 +79,12 @@ class System:
         :mod:`maxdt_ros.core.systems.observe`. Every other argument stays in the model's
         coordinates and units and is transformed; ``observation`` holds the parsed convention
         (None without one).
+    actuation_delay, actuator_lag, sensor_noise, disturbance, process_noise, noise_seed : optional
+        A lab bench instead of an ideal plant (whole steps of delay, a lag time constant in
+        seconds, per-coordinate standard deviations in the task's units, the seed of the
+        start-keyed noise), see :mod:`maxdt_ros.core.systems.conditions`: honoured by every
+        environment that steps this task, never by :meth:`step` (the nominal model, which the
+        LQR linearises). ``conditions`` holds them (None without any).
     """
 
     name: ClassVar[str] = ""
@@ -115,6 +121,12 @@ class System:
         action_limit=None,
         substeps: int | None = None,
         observe=None,
+        actuation_delay: int | None = None,
+        actuator_lag: float | None = None,
+        sensor_noise=None,
+        disturbance=None,
+        process_noise=None,
+        noise_seed: int | None = None,
     ) -> None:
         p = dict(self.parameter_defaults)
         for key, value in (params or {}).items():
@@ -166,6 +178,11 @@ class System:
 
             self.observation = parse_observation(observe, self)
             self.observation.transform_task(self)
+        from .conditions import parse_conditions
+
+        self.conditions = parse_conditions(self, actuation_delay=actuation_delay, actuator_lag=actuator_lag,
+                                           sensor_noise=sensor_noise, disturbance=disturbance,
+                                           process_noise=process_noise, noise_seed=noise_seed)
 
     # -- to implement -------------------------------------------------------------------------
     def derivatives(self, s: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -196,6 +213,8 @@ class System:
         }
         if self.observation is not None:
             d["observe"] = self.observation.describe(type(self))
+        if self.conditions is not None:
+            d["conditions"] = self.conditions.describe()
         return d
 
     def check_states(self, s) -> np.ndarray:
@@ -253,4 +272,6 @@ class System:
     def __repr__(self) -> str:
         overrides = {k: v for k, v in self.params.items() if v != self.parameter_defaults[k]}
         obs = "" if self.observation is None else f"{', ' if overrides else ''}observe={self.observation.spec!r}"
-        return f"{type(self).__name__}({overrides or ''}{obs})"
+        cond = "" if self.conditions is None else \
+            f"{', ' if overrides or obs else ''}conditions={self.conditions.describe()!r}"
+        return f"{type(self).__name__}({overrides or ''}{obs}{cond})"

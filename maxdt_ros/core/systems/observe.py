@@ -4,14 +4,14 @@ A task built with ``observe=spec`` (``make_system(name, observe=...)``, a scenar
 ``observe:`` key, the simulator node's ``observe`` parameter) reports its state and takes its
 actions in other coordinates than the model's:
 
-    y = P s            (observed state; s is the model's)
+    y = P s + o        (observed state; s is the model's; o: per-coordinate offsets, default 0)
     a_phys = P_a a     (the model's action from the observed one)
-    y' = P step(P⁻¹ y, P_a a)
+    y' = P step(P⁻¹ (y − o), P_a a) + o
 
 with P and P_a⁻¹ signed, scaled permutations (each row one non-zero entry): another order, other
 units (a scale), other signs. Everything the task exposes is then in the observed coordinates:
 ``state_names``, ``action_names``, ``angle_indices`` (and ``angle_periods``: 2π times the scale),
-``goal``, ``Q``, ``R``, ``start_spread``, ``action_limit``, ``step``, ``reward``,
+``goal`` (P goal + o), ``Q``, ``R``, ``start_spread``, ``action_limit``, ``step``, ``reward``,
 ``sample_start``; the LQR (:mod:`maxdt_ros.core.lqr` linearises ``step`` numerically) is the model's
 LQR transformed, and J* is unchanged. ``derivatives`` and the systems' own helpers (``energy``,
 ``rotor_speeds``) stay in the model's coordinates.
@@ -36,6 +36,9 @@ The spec, a mapping (YAML, or JSON for the node parameter)::
       - [x, 100]        #   frame, if yaw_turn); a bare name or index is scale 1. scale: a non-zero
       - theta_dot       #   number (negative flips the sign) or "deg" / "-deg" (180/π, for radians
       - x_dot           #   reported in degrees). Every coordinate exactly once.
+                        # [name, scale, offset]: observed = scale × coordinate + offset (observed
+                        #   units; a number or "pi", "-pi", "pi/2", "2*pi"): a hinge that reads 0
+                        #   hanging and π upright, counted the other way, is [theta, -1, pi]
     action: [[force, -1]]   # the same for the actions: observed action = scale × that actuator's
     names: [...]        # optional: observed state names (default: the named coordinates' names)
 
@@ -47,12 +50,13 @@ without body axes) raise :class:`ObservationError` naming the value.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["Observation", "ObservationError", "parse_observation", "observe_from_text", "DEG"]
+__all__ = ["Observation", "ObservationError", "parse_observation", "observe_from_text", "parse_number", "DEG"]
 
 DEG = 180.0 / math.pi
 _KEYS = ("yaw_turn", "turn_rotors", "state", "action", "names")
@@ -72,24 +76,55 @@ def _err(system, msg: str) -> ObservationError:
     return ObservationError(f"{system.name}: observe: {msg}")
 
 
+def parse_number(value, where: str = "value") -> float:
+    """A finite number from a number or a text: ``1.5``, ``pi``, ``-pi``, ``pi/2``, ``2*pi``, ``-0.5pi``.
+
+    ValueError naming ``where`` and the value otherwise (offsets of hinges are multiples of π)."""
+    if isinstance(value, bool):
+        raise ValueError(f"{where}: expected a number (or pi, -pi, pi/2, 2*pi), got {value!r}")
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        v = float(value)
+    else:
+        text = str(value).strip().lower().replace(" ", "").replace("π", "pi")
+        m = re.fullmatch(r"([+-]?(?:\d+\.?\d*|\.\d+)?)\*?pi(?:/([+-]?(?:\d+\.?\d*|\.\d+)))?", text)
+        try:
+            if m:
+                head = m.group(1)
+                c = -1.0 if head == "-" else 1.0 if head in ("", "+") else float(head)
+                v = c * math.pi / (float(m.group(2)) if m.group(2) else 1.0)
+            else:
+                v = float(text)
+        except (ValueError, ZeroDivisionError):
+            raise ValueError(f"{where}: expected a number (or pi, -pi, pi/2, 2*pi), got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{where}: expected a finite number, got {value!r}")
+    return v
+
+
 @dataclass(frozen=True)
 class _SignedPermutation:
-    """``out[:, i] = scale[i] * x[:, index[i]]``."""
+    """``out[:, i] = scale[i] * x[:, index[i]] + offset[i]`` (offset None: 0)."""
 
     index: np.ndarray
     scale: np.ndarray
+    offset: np.ndarray | None = None
 
     def apply(self, x: np.ndarray) -> np.ndarray:
-        return x[..., self.index] * self.scale
+        y = x[..., self.index] * self.scale
+        return y if self.offset is None else y + self.offset
 
     def invert(self, y: np.ndarray) -> np.ndarray:
         out = np.empty_like(y)
-        out[..., self.index] = y / self.scale
+        out[..., self.index] = (y if self.offset is None else y - self.offset) / self.scale
         return out
 
     def then(self, other: "_SignedPermutation") -> "_SignedPermutation":
         """``other`` applied after ``self``."""
-        return _SignedPermutation(self.index[other.index], self.scale[other.index] * other.scale)
+        off = None
+        if self.offset is not None or other.offset is not None:
+            off = (np.zeros(len(other.index)) if self.offset is None else self.offset[other.index] * other.scale) + \
+                (0.0 if other.offset is None else other.offset)
+        return _SignedPermutation(self.index[other.index], self.scale[other.index] * other.scale, off)
 
     def matrix(self) -> np.ndarray:
         m = np.zeros((len(self.index), len(self.index)))
@@ -128,8 +163,13 @@ class Observation:
 
     @property
     def P(self) -> np.ndarray:
-        """y = P s."""
+        """y = P s + o (the linear part)."""
         return self.state.matrix()
+
+    @property
+    def offset(self) -> np.ndarray:
+        """o in y = P s + o (zeros without offsets)."""
+        return np.zeros(len(self.state.index)) if self.state.offset is None else self.state.offset.copy()
 
     @property
     def P_a(self) -> np.ndarray:
@@ -139,8 +179,10 @@ class Observation:
     def describe(self, system_cls) -> dict:
         """The composed convention, JSON-ready: observed coordinate i = scale × the model's coordinate."""
         sn, an = system_cls.state_names, system_cls.action_names
+        off = self.offset
         return {
-            "state": [[sn[int(i)], float(c)] for i, c in zip(self.state.index, self.state.scale)],
+            "state": [[sn[int(i)], float(c)] + ([float(o)] if o else []) for i, c, o in
+                      zip(self.state.index, self.state.scale, off)],
             "action": [[an[int(i)], float(c)] for i, c in zip(self.action.index, self.action.scale)],
             "state_names": list(self.state_names),
             "action_names": list(self.action_names),
@@ -197,31 +239,42 @@ def _coordinate(system, value, names: tuple[str, ...], what: str, where: str) ->
 
 
 def _entries(system, entries, names: tuple[str, ...], what: str, key: str) -> _SignedPermutation:
-    """A ``state:`` / ``action:`` list as a signed permutation; the coordinates must each appear once."""
+    """A ``state:`` / ``action:`` list as a signed permutation (states: with offsets); each coordinate once."""
     n = len(names)
     if not isinstance(entries, (list, tuple)):
         raise _err(system, f"{key}: expected a list of {n} entries ([name, scale] or name), got {entries!r}")
     if len(entries) != n:
         raise _err(system, f"{key}: expected {n} entries (one per {what}: {list(names)}), got {len(entries)}: "
                            f"{list(entries)!r}")
-    index, scale = [], []
+    index, scale, offset = [], [], []
     for i, entry in enumerate(entries):
         where = f"{key}[{i}]"
+        o = 0.0
         if isinstance(entry, (list, tuple)):
-            if len(entry) != 2:
-                raise _err(system, f"{where}: expected [name, scale], got {list(entry)!r}")
-            c, s = entry
+            if key == "state" and len(entry) == 3:
+                c, s, o = entry
+                try:
+                    o = parse_number(o, f"{where}: offset")
+                except ValueError as exc:
+                    raise _err(system, str(exc)) from None
+            elif len(entry) != 2:
+                raise _err(system, f"{where}: expected [name, scale]" + (" or [name, scale, offset]" if key == "state"
+                                                                         else "") + f", got {list(entry)!r}")
+            else:
+                c, s = entry
         else:
             c, s = entry, 1.0
         index.append(_coordinate(system, c, names, what, where))
         scale.append(_scale(system, s, where))
+        offset.append(o)
     seen: dict[int, int] = {}
     for i, j in enumerate(index):
         if j in seen:
             raise _err(system, f"{key}: not a permutation: {what} {names[j]!r} appears at entries {seen[j]} and {i}"
                                f" (every {what} exactly once)")
         seen[j] = i
-    return _SignedPermutation(np.array(index, dtype=np.intp), np.array(scale, dtype=np.float64))
+    off = np.array(offset, dtype=np.float64) if any(offset) else None
+    return _SignedPermutation(np.array(index, dtype=np.intp), np.array(scale, dtype=np.float64), off)
 
 
 def _yaw_turn(system, degrees, turn_rotors: bool) -> tuple[_SignedPermutation, _SignedPermutation]:

@@ -7,10 +7,12 @@ tools and ``--help`` read them). The learner's three roles are classes in ``lear
 
 :func:`run_node` is the shared ``main()`` body (the ros2/examples shape): ``--help`` without
 starting ROS; ``rclpy.init``; build the node; refuse parameters it does not declare (naming the
-closest declared one) and ``use_sim_time`` (see :mod:`maxdt_ros.ros.params`); run it; on SIGINT (once or twice) or SIGTERM destroy
+closest declared one) and ``use_sim_time`` (see :mod:`maxdt_ros.ros.params`); run it; on SIGINT or SIGTERM (any number) destroy
 the node and shut down cleanly; a bad parameter prints one clear line and exits 2; any other
 failure is logged with its traceback and exits 1. Every node goes through it, the recorder too
-(``stop_event``: its signals only ask it to stop, so it drains and closes its bag). A node calls
+(``stop_event``: its signals only ask it to stop, so it drains and closes its bag). No signal
+handler takes a lock (a second signal runs a handler inside the first: issue 25's deadlock), and
+a node process leaves with ``os._exit`` once closed (see :func:`_exit_now`). A node calls
 :func:`~maxdt_ros.ros.params.check_parameters` itself right after declaring, so a refused name is
 the first thing it says; a Ctrl-C while it is still importing or starting ROS exits quietly.
 
@@ -28,8 +30,8 @@ import sys
 import traceback
 from typing import Callable
 
-__all__ = ["run_node", "critical", "signal_received", "BackgroundSpin", "EXIT_OK", "EXIT_FAILED", "EXIT_BAD_PARAMETER",
-           "STATUS_TOPIC", "status_publisher"]
+__all__ = ["run_node", "StopFlag", "critical", "signal_received", "BackgroundSpin", "EXIT_OK", "EXIT_FAILED",
+           "EXIT_BAD_PARAMETER", "STATUS_TOPIC", "status_publisher"]
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -90,32 +92,56 @@ class BackgroundSpin:
             self.executor.shutdown(timeout_sec=1.0)
 
 
+def _handling_interrupt() -> bool:
+    """True while a KeyboardInterrupt is being handled or unwound somewhere on this thread's stack
+    (an ``except`` or ``finally`` block it runs, directly or through what it caused)."""
+    exc, seen = sys.exc_info()[1], 0
+    while exc is not None and seen < 8:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        exc, seen = exc.__context__, seen + 1
+    return False
+
+
 class _DeferredSignals:
     """SIGINT and SIGTERM as KeyboardInterrupt in the main thread, held back inside :func:`critical`.
 
     With ``run_node(..., deferred_signals=True)`` rclpy's own handlers (which shut the context down
     at once, whatever the node is doing) are not installed; these Python handlers run in the main
-    thread between bytecodes instead (the nodes' waits wake at least every 0.25 s), and a signal
+    thread between bytecodes instead (the nodes' waits wake at least every 0.5 s), and a signal
     that arrives inside a critical section (publish an iteration, then checkpoint it) is raised when
     the section ends, so an interrupted learner never publishes an iteration it has not checkpointed.
+
+    The handler takes no lock and calls nothing that does (a second signal can run it again inside
+    the first, between any two bytecodes): it only sets attributes and raises. It is idempotent: a
+    signal that arrives while a KeyboardInterrupt is already being handled or unwound (the node's
+    ``except``/``finally`` clean-up) or once :func:`run_node` is closing the node is only recorded,
+    so a burst of signals gives one KeyboardInterrupt and no traceback from the clean-up.
     """
 
     def __init__(self) -> None:
         self.depth = 0
         self.pending: int | None = None
         self.received: int | None = None  # the first signal, whatever became of its exception
+        self.count = 0  # every SIGINT/SIGTERM that reached the handler
+        self.closing = False  # set by run_node once the node is being closed: record, never raise
 
     def install(self) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
 
-    def _handler(self, signum, frame) -> None:  # noqa: ARG002
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002 - runs in the main thread, re-entrantly
+        self.count += 1
         if self.received is None:
             self.received = signum
+        if self.closing:
+            return
         if self.depth:
             self.pending = signum
             return
-        raise KeyboardInterrupt(signal.Signals(signum).name)
+        if _handling_interrupt():
+            return
+        raise KeyboardInterrupt(_SIGNAL_NAMES.get(signum, str(signum)))
 
     def __enter__(self) -> None:
         self.depth += 1
@@ -124,28 +150,68 @@ class _DeferredSignals:
         self.depth -= 1
         if self.depth == 0 and self.pending is not None:
             signum, self.pending = self.pending, None
-            if exc[0] is None:
-                raise KeyboardInterrupt(signal.Signals(signum).name)
+            if exc[0] is None and not self.closing:
+                raise KeyboardInterrupt(_SIGNAL_NAMES.get(signum, str(signum)))
 
+
+#: looked up once here: the handlers must not build an enum (or call anything) while they run
+_SIGNAL_NAMES = {int(signal.SIGINT): "SIGINT", int(signal.SIGTERM): "SIGTERM"}
 
 _DEFERRED = _DeferredSignals()
 
 
-class _StopSignals:
-    """SIGINT and SIGTERM set an event (``run_node(..., stop_event=event)``) instead of raising:
-    the node's ``run()`` returns once it sees it, and its ``close()`` then runs with both signals
-    ignored (the recorder drains what was delivered and closes its bag)."""
+class StopFlag:
+    """A stop request a signal handler can set: ``set()`` only assigns an attribute (a
+    ``threading.Event.set()`` takes the event's lock, and a second signal whose handler runs while
+    the first handler holds it waits for ever on a lock its own thread holds: the recorder that
+    survived its SIGKILLed orchestrator). ``is_set()`` as an Event's; ``wait()`` polls it (every
+    ``poll_s``) for the few places that block on it. Set from any thread or handler, any number
+    of times."""
 
     def __init__(self) -> None:
-        self.event = None
+        self._set = False
 
-    def install(self, event) -> None:
-        self.event = event
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float | None = None, poll_s: float = 0.05) -> bool:
+        import time
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not self._set:
+            left = poll_s if deadline is None else min(poll_s, deadline - time.monotonic())
+            if left <= 0:
+                break
+            time.sleep(left)
+        return self._set
+
+
+class _StopSignals:
+    """SIGINT and SIGTERM set a :class:`StopFlag` (``run_node(..., stop_event=flag)``) instead of
+    raising: the node's ``run()`` returns once it sees it (its loop looks at least every 0.1 s),
+    and its ``close()`` then runs with both signals ignored (the recorder drains what was
+    delivered and closes its bag). The handler assigns attributes only: no lock, re-entrant."""
+
+    def __init__(self) -> None:
+        self.flag: StopFlag | None = None
+        self.received: int | None = None
+        self.count = 0
+
+    def install(self, flag) -> None:
+        if not isinstance(flag, StopFlag):  # a threading.Event here is the deadlock of issue 25
+            raise TypeError(f"stop_event must be a StopFlag (set without a lock), not {type(flag).__name__}")
+        self.flag = flag
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._handler)
 
-    def _handler(self, signum, frame) -> None:  # noqa: ARG002 - runs in the main thread
-        self.event.set()
+    def _handler(self, signum, frame) -> None:  # noqa: ARG002 - runs in the main thread, re-entrantly
+        self.count += 1
+        if self.received is None:
+            self.received = signum
+        self.flag._set = True
 
 
 _STOP = _StopSignals()
@@ -154,7 +220,8 @@ _STOP = _StopSignals()
 def _startup_interrupt(signum, frame) -> None:  # noqa: ARG001
     """SIGINT while a node executable is still importing (a second or two on a loaded machine): a
     quiet exit 0 instead of a KeyboardInterrupt traceback from deep inside an import."""
-    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] not in ("-m", "-c") else "node"
+    name = os.path.splitext(os.path.basename(sys.argv[0]))[0] if sys.argv and sys.argv[0] not in ("-m", "-c") \
+        else "node"
     os.write(2, f"{name}: interrupted during start-up: exiting\n".encode())
     os._exit(EXIT_OK)
 
@@ -169,8 +236,14 @@ def _launched_as_a_node() -> bool:
                                                                 "controller")
 
 
-if _launched_as_a_node() and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-    signal.signal(signal.SIGINT, _startup_interrupt)  # until run_node takes over
+if _launched_as_a_node():
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _startup_interrupt)  # until run_node takes over
+        if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+            signal.signal(signal.SIGTERM, _startup_interrupt)
+    # a launcher may hold SIGINT/SIGTERM back from the fork (maxdt_ros.ros.process.NodeProcess):
+    # what came meanwhile is delivered now, to the handler above
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 def critical():
@@ -196,26 +269,44 @@ def _ignore_further_interrupts() -> None:
 
 
 def _quiet_unraisable() -> None:
-    """Drop the destructor noise of objects that an interrupted start-up left half-built (rclpy's
-    Executor.__del__ on an executor whose guard condition was never created)."""
+    """Drop the destructor noise of rclpy objects an interruption left half-built: Executor.__del__
+    on an executor whose guard condition was never created, and Future.__del__ on a Task whose
+    constructor the shutdown cut short ("'Task' object has no attribute '_exception'": one free-run
+    simulator's stop in a CI run). Anything else still reaches the default hook. Idempotent."""
+    if getattr(sys.unraisablehook, "_maxdt_quiet", False):
+        return
     default = sys.unraisablehook
 
     def hook(u):
-        if isinstance(u.exc_value, AttributeError) and "Executor" in repr(getattr(u, "object", "")):
+        what, exc = repr(getattr(u, "object", "")), u.exc_value
+        if isinstance(exc, AttributeError) and ("Executor" in what or (
+                "Future.__del__" in what and "'Task' object has no attribute" in str(exc))):
             return
         default(u)
 
+    hook._maxdt_quiet = True
     sys.unraisablehook = hook
+
+
+def _exit_now(rc: int) -> None:
+    """Leave a node process at once (:func:`maxdt_ros.ros.process.exit_now`, its DDS participant
+    destroyed first): after the node closed, a late signal of a burst killed a node that had exited
+    cleanly (-2; 1 in 12 alignment nodes under bursts of signals)."""
+    from ..process import exit_now
+
+    exit_now(rc, destroy_ros=True)
 
 
 def run_node(factory: Callable[[], object], args: list[str] | None = None, *, prog: str,
              help_text: Callable[[], str] | None = None, deferred_signals: bool = False,
              stop_event=None) -> int:
-    """Run the node ``factory()`` builds until it finishes or is interrupted; return the exit code.
+    """Run the node ``factory()`` builds until it finishes or is interrupted; return the exit code
+    (in a node process, exit with it: see :func:`_exit_now`).
 
     The node must have ``run()`` (block until done; KeyboardInterrupt/ExternalShutdownException
-    end it) and ``destroy_node()``. ``stop_event`` (a threading.Event): SIGINT/SIGTERM set it and
-    raise nothing (see _StopSignals); a ``close()`` that fails then makes the exit code 1.
+    end it) and ``destroy_node()``. ``stop_event`` (a :class:`StopFlag`, never a threading.Event,
+    whose lock a handler would take): SIGINT/SIGTERM set it and raise nothing (see _StopSignals);
+    a ``close()`` that fails then makes the exit code 1.
 
     Nodes that run a :class:`BackgroundSpin` thread use ``deferred_signals``: with rclpy's own
     handlers a signal shuts the context down while that thread may still be inside rcl, and
@@ -224,6 +315,14 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     ``python -m maxdt_ros.ros.nodes.<node>``) a segfault prints every thread's Python stack into
     the node's log (faulthandler).
     """
+    rc = _run_node(factory, args, prog=prog, help_text=help_text, deferred_signals=deferred_signals,
+                   stop_event=stop_event)
+    if _launched_as_a_node():
+        _exit_now(rc)
+    return rc
+
+
+def _run_node(factory, args, *, prog, help_text, deferred_signals, stop_event) -> int:
     if _launched_as_a_node():
         import faulthandler
 
@@ -238,8 +337,11 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
     # Synchronous publication: lower and steadier lock-step latency than the asynchronous
     # default (measured: p99 ~0.4 ms instead of ~4 ms); the caller may choose otherwise.
     os.environ.setdefault("RMW_FASTRTPS_PUBLICATION_MODE", "SYNCHRONOUS")
-    if signal.getsignal(signal.SIGINT) is _startup_interrupt:
-        signal.signal(signal.SIGINT, signal.default_int_handler)  # rclpy chains to the handler it finds
+    # from here a signal is a KeyboardInterrupt (raised once, however many arrive; see
+    # _DeferredSignals), caught below: rclpy chains to the handler it finds
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) in (_startup_interrupt, signal.default_int_handler, signal.SIG_DFL):
+            signal.signal(sig, _DEFERRED._handler)
     try:  # a Ctrl-C before the node runs is an interruption, not a traceback
         import rclpy
         import rclpy.node
@@ -258,6 +360,7 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
         elif deferred_signals:
             _DEFERRED.install()
     except KeyboardInterrupt:
+        _DEFERRED.closing = True  # (first: an attribute store runs no handler before it)
         _ignore_further_interrupts()
         print(f"{prog}: interrupted during start-up: exiting", file=sys.stderr, flush=True)
         _destroy(None)
@@ -271,18 +374,22 @@ def run_node(factory: Callable[[], object], args: list[str] | None = None, *, pr
         result = node.run()
         rc = int(result or 0)
     except (KeyboardInterrupt, ExternalShutdownException) as exc:
+        _DEFERRED.closing = True
         _ignore_further_interrupts()
         why = "interrupted" if isinstance(exc, KeyboardInterrupt) else "ROS shut down (SIGINT, SIGTERM or shutdown)"
         print(f"{prog}: {why}: exiting", file=sys.stderr, flush=True)
         rc = EXIT_OK
     except ParameterError as exc:
+        _DEFERRED.closing = True
         _ignore_further_interrupts()
         print(f"{prog}: error: {exc}", file=sys.stderr, flush=True)
         rc = EXIT_BAD_PARAMETER
     except Exception as exc:  # noqa: BLE001 - the node failed: say why, exit non-zero
+        _DEFERRED.closing = True
         _ignore_further_interrupts()
         rc = _failure(prog, exc, started=node is not None)
     finally:
+        _DEFERRED.closing = True
         _ignore_further_interrupts()
         close_error = _destroy(node)
     if close_error is not None and stop_event is not None:
@@ -362,6 +469,7 @@ def _destroy(node) -> Exception | None:
     Returns what ``close()`` raised (None: nothing)."""
     import rclpy
 
+    _quiet_unraisable()  # the executor's half-built tasks are collected from here on
     close_error = None
     if node is not None:
         try:

@@ -185,6 +185,14 @@ class AlignmentNode(Node):
         p = declare_and_read(self, PARAMETERS)
         check_parameters(self)
         for key in ("source_system", "target_system"):
+            if key == "target_system" and p[key] and p["target_bag"] and p[key] not in system_names():
+                from ...core.systems.task_file import load_task  # a robot's bag: its task may be a task file
+
+                try:
+                    load_task(p[key])
+                except ValueError as exc:
+                    raise ParameterError(f"parameter 'target_system' = {p[key]!r}: {exc}") from None
+                continue
             if p[key] and p[key] not in system_names():
                 raise ParameterError(f"parameter '{key}' = {p[key]!r}: unknown system; known: "
                                      f"{', '.join(system_names())}")
@@ -392,7 +400,7 @@ class AlignmentNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(AlignmentNode, args, prog="alignment",
+    return run_node(AlignmentNode, args, prog="alignment", deferred_signals=True,
                     help_text=lambda: help_text("alignment", SUMMARY, PARAMETERS, __doc__.split("\n\n", 1)[1]))
 
 

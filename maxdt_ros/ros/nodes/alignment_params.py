@@ -23,7 +23,7 @@ PARAMETERS = [
     Param("source_bag_topic", "", "str", "TrajectoryBatch topic in source_bag; empty: every trajectory topic"),
     Param("target_bag_topic", "", "str", "TrajectoryBatch topic in target_bag; empty: every trajectory topic"),
     Param("source_system", "", "str", "source system name; empty: taken from the trajectories"),
-    Param("target_system", "", "str", "target system name; empty: taken from the trajectories"),
+    Param("target_system", "", "str", "target system name; empty: taken from the trajectories (with target_bag: a robot's task, a name or a task file .yaml, maxdt_ros.core.systems.task_file)"),
     Param("k", 4, "int", "neighbours of the local geometry (see core.uma.align)", lambda v: None if 1 <= v <= 8
           else "must be in [1, 8]"),
     Param("mu", 1.0, "float", "weight of the cross-domain term", positive),

@@ -31,27 +31,48 @@ PARAMETERS = [
           "coordinate (Imu: roll, pitch, yaw, roll_rate, pitch_rate, yaw_rate, p, q, r)"),
     Param("command_topic", "command", "str", "the robot's std_msgs/Float64MultiArray command topic"),
     Param("rate", 0.0, "float", "commands per second (wall clock) from the latest state; 0: one command on each "
-          "state message", nonnegative),
-    Param("action_limit", None, "float_list", "per-action saturation; unset: the policy file's, else the task's"),
+          "state message", lambda v: None if math.isfinite(v) and 0 <= v <= 1e4 else "must be a number in [0, 10000]"),
+    Param("action_limit", None, "float_list", "per-action saturation (one value > 0, or one per action); unset: "
+          "the policy file's, else the task's"),
+    Param("command_size", 0, "int", "values in each command (a robot that expects more values than the task's "
+          "actions); 0: the task's action count", lambda v: None if v >= 0 else "must be >= 0"),
+    Param("command_indices", None, "float_list", "the command index (an integer, from 0) of each of the task's "
+          "actions, in the task's order; unset: 0, 1, ... (the other values of a longer command are "
+          "safe_command's)"),
+    Param("safe_command", None, "float_list", "the command_size values sent on pause, stop, stale states and "
+          "before any exit (SIGINT, SIGTERM, an error), and in the command values no action fills; each "
+          "action's value within its limit; unset: zeros"),
     Param("watchdog_timeout", 0.0, "float", "seconds without a valid state after which the controller stops "
-          "commanding (stale_action); 0: 1.5 times the measured median state period, at least 1.2 times the 99th "
-          "percentile of the last 200 periods (no false alarms from a robot whose states arrive irregularly)",
-          nonnegative),
-    Param("stale_action", "zero", "str", "when states go stale: zero (publish one zero command, then none) or "
+          "commanding (stale_action); 0: automatic, from the measured state periods (publication to publication, "
+          "the last 3000): the largest of 0.2 s, 5 times their median and 3 times their 99.9th percentile, "
+          "at most 1 s (0.5 s until 20 periods are measured): no alarm in 5 minutes of a 100 Hz robot and of "
+          "a 50 Hz one with 4 busy loops beside them on 2 cores (load 8-25; docs/robot.md); a steady robot that "
+          "stops is stale after 0.2 s", nonnegative),
+    Param("stale_action", "zero", "str", "when states go stale: zero (publish one safe_command, zeros unless set, "
+          "then none) or "
           "hold (publish nothing: the robot holds the last command)", one_of("zero", "hold")),
     Param("state_timeout", 10.0, "float", "exit with an error naming state_topic if no state arrives within this "
           "many seconds of start-up (0: wait forever)", nonnegative),
-    Param("control", "run", "str", "run, pause (no commands; one zero command on pausing) or stop (one zero "
+    Param("control", "run", "str", "run, pause (no commands; one safe command on pausing) or stop (one safe "
           "command, then exit 0); changeable at run time: ros2 param set /controller control pause",
           one_of(*CONTROL_VALUES)),
     Param("diagnostics_rate", 1.0, "float", "~/status (JSON) and /diagnostics (DiagnosticArray) are published "
           "this often, and at once on a change (stale, resumed, paused, refused)",
-          lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
+          lambda v: None if math.isfinite(v) and 1e-3 <= v <= 1e3 else "must be a number in [0.001, 1000]"),
 ]
 
 EXTRA_HELP = """\
+refusals (counted in ~/status, never commanded, the node stays up): a state with a NaN or inf, a JointState
+without a mapped joint or with fewer positions/velocities than names, an Imu without orientation
+(orientation_covariance[0] = -1 or a zero quaternion), a state whose command would not be finite (an
+overflowing policy); policies on policy_topic of another system, of the wrong shape, with a non-finite
+theta or a negative sigma, or older than the running one (a lower iteration of the same role). No valid
+state within state_timeout of start-up: exit (2 if every state lacked a mapped joint, else 1).
+Before any exit (stop, SIGINT, SIGTERM, an error) one safe command (zeros unless safe_command is set).
+
 examples:
   ros2 run maxdt_ros controller --ros-args -p policy_file:=policy.json -p state_topic:=/robot/joint_states \\
       -p joints:="['cart', 'pole']" -p command_topic:=/robot/command
+  a robot that takes 2 values, the task's force second:  -p command_size:=2 -p command_indices:="[1]"
   ros2 param set /controller control pause      (run | pause | stop)
   ros2 topic echo /controller/status            (JSON: state, counters, latency)"""

@@ -135,9 +135,11 @@ class LearnerNode(Node):
         self.envs: list = []
         self.results: dict = {"role": self.role, "seed": p["seed"], "scenario": self.sc.name,
                               "quick": p["quick"], "node": self.get_fully_qualified_name(), "status": "running"}
-        # the alignment traces: the source and target roles only (no topic is advertised that stays silent)
+        # the alignment traces: the source role, and a target that samples them (not one given chi_S,
+        # alignment_traces: false, as the graph's control learner): no topic is advertised that stays silent
+        publishes_traces = self.role == "source" or (self.role == "target" and p["alignment_traces"])
         self._traj_pub = self.create_publisher(TrajectoryBatch, "trajectories", qos.TRAJECTORIES) \
-            if self.role in ("source", "target") else None
+            if publishes_traces else None
         self._rollouts_pub = self.create_publisher(TrajectoryBatch, "rollouts", qos.ROLLOUTS)
         self.sim_namespaces = [n for n in (p["simulators"] or []) if n.strip()] or [self.sim_ns]
         self.source_namespaces = [n for n in (p["source_simulators"] or []) if n.strip()] or \
@@ -314,7 +316,8 @@ class LearnerNode(Node):
                                                                    stamp=self.get_clock().now().to_msg()))
                     self._keep_last_rollouts(res.rollouts, key)
                 self._progress(phase, i, total, res.mean_returns[-1], res.std_returns[-1], ev)
-                self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=i))
+                self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=i,
+                                                       stamp=self.get_clock().now().to_msg()))
                 if checkpoint:
                     self._save_checkpoint(phase, res.checkpoint(), rng)
             except BaseException:
@@ -391,7 +394,9 @@ class LearnerNode(Node):
         self._ck["completed"]["final"] = {"result": res.checkpoint(), "phase": phase, "total": total,
                                           "system": system}
         ev = res.eval_returns[-1] if res.eval_returns else float("nan")
-        self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=total))
+        # stamped: a controller orders a role's policies by stamp (its iterations restart with each phase)
+        self._policy_pub.publish(policy_to_msg(res.policy, system=system, role=self.role, iteration=total,
+                                               stamp=self.get_clock().now().to_msg()))
         self._progress("done", total, total, res.mean_returns[-1] if res.mean_returns else float("nan"),
                        res.std_returns[-1] if res.std_returns else float("nan"), ev)
 
@@ -492,13 +497,16 @@ class LearnerNode(Node):
     # ------------------------------------------------------------- run
 
     def run(self) -> int:
-        self._spin = BackgroundSpin(self)
         final = self._ck["completed"].get("final") if self.role != "source" else None
-        if final is not None:
-            # before anything can be interrupted: an interrupted resume saves its results, and a
-            # finished learner's results file must not lose them (a CI run: 'improve' was gone)
-            self._keep_finished_results()
         try:
+            # a signal here waits for the section's end, inside the try: an interrupted resume then
+            # saves its results (a SIGINT right after start-up had left a finished learner's
+            # results file untouched, status 'done'), and a finished learner's results file keeps
+            # them (a CI run: 'improve' was gone)
+            with critical():
+                self._spin = BackgroundSpin(self)
+                if final is not None:
+                    self._keep_finished_results()
             self._wait_for_followers()
             self._republish_progress()
             self._republish_last_rollouts()

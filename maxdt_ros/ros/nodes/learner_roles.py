@@ -87,7 +87,7 @@ class SourceRole(Role):
         # role "source_optimal" marks the final π*_S (the per-iteration ones have role "source")
         iterations = len(self.results["source_policy"].get("stages", [])) * sp.pg.iterations
         node._policy_pub.publish(policy_to_msg(pol, system=system.name, role="source_optimal",
-                                               iteration=iterations))
+                                               iteration=iterations, stamp=node.get_clock().now().to_msg()))
         node._set_phase("traces")
         rngs = rng_streams(self.p["seed"])
         src = sample_traces(env, pol, self.cfg.n_source, rngs["source_traces"], self.cfg.source_trace_horizon)

@@ -36,10 +36,9 @@ its nodes get SIGTERM at once (PR_SET_PDEATHSIG), a learner's last batch still r
 Cost: each callback also takes whatever else its subscription already holds (up to
 ``TAKE_BATCH``), and the loop runs ``SingleThreadedExecutor``, as every other node: measured
 here, about 200 us of recorder CPU per paced 2 KB message before issue 19's read-back check.
-``MAXDT_RECORDER_EXECUTOR=events`` selects ``rclpy.experimental.EventsExecutor`` (about 90 us,
-over 12,000 messages/s on bursts), the default until a recorder with it hung at start-up in
-test_root_namespace (never subscribed, ignored SIGINT and SIGTERM; once, not reproduced in the
-next runs) and it raised ``SystemError`` on raw callbacks with message info. Issue 19's read-back
+(rclpy's experimental EventsExecutor, about half that CPU, is not used: with the raw callbacks and
+message info this node needs it raised ``SystemError`` and recorded nothing, and a recorder with it
+once hung at start-up.) Issue 19's read-back
 check: every message is decoded with the bag's own definitions (and a TrajectoryBatch /
 PolicyParameters checked as ``read_traces`` / ``read_policy`` do) before it is written, about 30 us more for a 2 KB StateBatch and 0.4 ms for a
 64 KB TrajectoryBatch (measured here); what does not read back is counted as ``unreadable``, not
@@ -54,7 +53,6 @@ import importlib
 import json
 import os
 import sys
-import threading
 import time
 
 from rclpy.node import Node
@@ -62,7 +60,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ...bags import BagError, BagWriter, make_qos, make_typestore, normalize_type
 from ..params import ParameterError, check_parameters, declare_and_read, help_text
-from . import run_node
+from . import StopFlag, run_node
 from .recorder_params import EXTRA_HELP, NODE_NAME, PARAMETERS, SUMMARY
 
 
@@ -99,9 +97,9 @@ def _qos_to_bag(qos):
 class RecorderNode(Node):
     """See the module docstring. ``run()`` blocks until ``stop`` is set; ``close()`` finishes the bag."""
 
-    def __init__(self, stop: threading.Event | None = None):
+    def __init__(self, stop: StopFlag | None = None):
         super().__init__(NODE_NAME)
-        self.stop = stop or threading.Event()
+        self.stop = stop or StopFlag()
         p = declare_and_read(self, PARAMETERS)
         check_parameters(self)  # unknown names and use_sim_time: refused before anything is created
         self.drain_wait = p["drain_wait_publishers"]
@@ -404,13 +402,7 @@ class RecorderNode(Node):
     def run(self) -> int:
         from rclpy.executors import SingleThreadedExecutor
 
-        ex = SingleThreadedExecutor
-        if os.environ.get("MAXDT_RECORDER_EXECUTOR", "single") == "events":
-            try:  # about half the CPU per message of SingleThreadedExecutor (measured, Kilted)
-                from rclpy.experimental import EventsExecutor as ex
-            except ImportError:  # older rclpy
-                pass
-        self.executor_ = ex(context=self.context)
+        self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
         while not self.stop.is_set():
             self.executor_.spin_once(timeout_sec=TICK_S)
@@ -434,10 +426,28 @@ class RecorderNode(Node):
             t0 = time.monotonic()
         while time.monotonic() - t0 < DRAIN_MAX_S:
             n = self.received
+            # every subscription emptied, then one wait: a spin runs one callback, and one that
+            # was a timer or a graph event would end the drain with messages still queued on
+            # other topics (seen at load 25: two of three topics lost after their publishers' acks)
+            self._take_all()
             ex.spin_once(timeout_sec=DRAIN_QUIET_S)
+            self._take_all()
             if self.received == n:
                 break
         return self.received - before
+
+    def _take_all(self) -> None:
+        """Take and record what every subscription holds (the messages delivered to it so far)."""
+        for topic, sub in list(self.subscriptions_.items()):
+            take = getattr(getattr(sub, "handle", None), "take_message", None)
+            if take is None:
+                continue
+            while True:
+                with sub.handle:
+                    got = take(sub.msg_type, True)
+                if got is None:
+                    break
+                self._record(topic, got[0], self._stamp(topic, got[1]))
 
     def close(self) -> dict | None:
         if getattr(self, "writer", None) is None or self.writer.closed:
@@ -471,9 +481,10 @@ def main(args=None) -> int:
 
     The shared runner (:func:`maxdt_ros.ros.nodes.run_node`): unknown parameter names and
     ``use_sim_time`` are refused (exit 2), as for every node. rclpy's own signal handlers would shut
-    the context down at once, losing what is still queued: SIGINT/SIGTERM only set ``stop``, so the
-    node drains and closes the bag first (in ``close()``)."""
-    stop = threading.Event()
+    the context down at once, losing what is still queued: SIGINT/SIGTERM only set ``stop`` (a
+    lock-free :class:`~maxdt_ros.ros.nodes.StopFlag`), so the node drains and closes the bag first
+    (in ``close()``)."""
+    stop = StopFlag()  # set by the signal handlers without a lock (see StopFlag)
     return run_node(lambda: RecorderNode(stop), args, prog=NODE_NAME, stop_event=stop,
                     help_text=lambda: help_text(NODE_NAME, SUMMARY, PARAMETERS, EXTRA_HELP))
 

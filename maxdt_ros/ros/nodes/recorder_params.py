@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..params import Param, nonnegative, one_of
+from ..params import Param, nonnegative, one_of, period_or_zero
 
 NODE_NAME = "recorder"
 SUMMARY = ("Record topics of a run into a rosbag2 bag (MCAP by default, or sqlite3) with rosbags, from the raw "
@@ -56,7 +56,7 @@ PARAMETERS = [
           lambda v: None if v >= 0 else "must be >= 0"),
     Param("flush_period", 10.0, "float", "flush every this many seconds when there are new messages (0: "
           "by flush_every only; with both 0 nothing is readable after SIGKILL until the bag is closed)",
-          nonnegative),
+          period_or_zero),
     Param("discovery_timeout", 10.0, "float", "seconds to wait for the publishers of topics given without "
           "types; then the recorder fails naming them (0: wait forever)", nonnegative),
     Param("qos_depth", 1000, "int", "history depth of each subscription",

@@ -39,6 +39,13 @@ task built with the same option; ``description`` carries the composed convention
 ``imu`` stay in the model's frame and SI units (what sensor_msgs defines), and a free-run simulator
 wraps an angle observed in degrees to [-180, 180).
 
+A lab bench: ``actuation_delay`` (whole steps), ``actuator_lag`` (s), ``sensor_noise``,
+``disturbance``, ``process_noise`` (per-coordinate stds) and ``noise_seed`` step the batch through
+:mod:`maxdt_ros.core.systems.conditions`, the in-process environments' implementation: ``state``
+(and ``joint_states`` / ``imu``) carry the noisy observation, a reset clears the delay buffer and
+the noise of each environment is drawn from its start state, so the graph equals the in-process
+run bit for bit; ``description`` carries the conditions (a learner built for others refuses).
+
 Parameters: ``params.<name>`` (the physical parameters) change at run time (``ros2 param set``):
 the new value is validated by building the system with it (a bad one is refused with the reason)
 and applied at the next reset (lock-step) or tick (free-run), when ``description`` is published
@@ -71,10 +78,11 @@ from maxdt_interfaces.msg import CommandBatch, StateBatch
 from maxdt_interfaces.srv import Reset
 
 from ...core.systems import SYSTEMS, make_system, system_names
+from ...core.systems.conditions import CONDITION_KEYS, ConditionsError
 from ...core.systems.observe import ObservationError, observe_from_text
 from .. import qos
 from ..convert import ConversionError, request_to_states, states_to_msg
-from ..params import ParameterError, check_parameters, declare_and_read, help_text
+from ..params import ParameterError, check_parameters, declare_and_read, help_text, timer_period
 from ..waitset import ManualCallbackGroup, Waiter
 from . import BackgroundSpin, run_node, status_publisher
 from .simulator_params import EXTRA_HELP, NODE_NAME, PARAMETERS, RUNTIME_NOTE, SUMMARY, SYSTEM_DEFAULTS
@@ -93,6 +101,10 @@ def _system_kwargs(p: dict) -> dict:
     observe = observe_from_text(p.get("observe", ""))
     if observe is not None:
         kw["observe"] = observe
+    for key in CONDITION_KEYS:  # bench conditions: unset lists and zeros change nothing
+        v = p.get(key)
+        if v is not None and v != []:
+            kw[key] = v[0] if isinstance(v, list) and len(v) == 1 else v
     return kw
 
 
@@ -107,6 +119,7 @@ def describe(system, mode: str = "lockstep", batch_size: int = 1) -> dict:
         "substeps": system.substeps,
         "action_limit": system.action_limit.tolist(),
         "observe": None if system.observation is None else system.observation.describe(type(system)),
+        "conditions": None if system.conditions is None else system.conditions.describe(),
         "mode": mode,
         "batch_size": batch_size,
     }
@@ -150,12 +163,16 @@ class SimulatorNode(Node):
         self._pending = None  # (overrides, system) of an accepted `param set`, applied at the next reset
         self.mode = p["mode"]
         sys_ = self.system
+        if self.mode == "freerun":  # refused before anything is created (rclpy would raise a TypeError)
+            self._tick_period = timer_period("realtime_factor", p["realtime_factor"], sys_.dt / p["realtime_factor"],
+                                             f"dt {sys_.dt:g} s / realtime_factor")
         self._m, self._k = sys_.state_dim, sys_.action_dim
         self._names = list(sys_.state_names)
         self._angles = list(getattr(sys_, "angle_indices", ()))
         self._periods = np.asarray(getattr(sys_, "angle_periods", ()) or [2.0 * math.pi] * len(self._angles))
         rng = np.random.default_rng(p["seed"])
         self._states = sys_.sample_start(rng, p["batch_size"])
+        self._start_conditions()
         self._episode = 0
         self._step = 0
         self._has_episode = self.mode == "freerun"
@@ -207,6 +224,9 @@ class SimulatorNode(Node):
             self.system = make_system(p["system"], params=overrides, **_system_kwargs(p))
         except ObservationError as exc:
             raise ParameterError(f"parameter 'observe' = {p['observe']!r}: {exc}") from None
+        except ConditionsError as exc:
+            key = next((k for k in CONDITION_KEYS if f": {k}:" in str(exc)), "?")
+            raise ParameterError(f"parameter '{key}' = {p.get(key)!r}: {exc}") from None
         except ValueError as exc:
             m = re.search(r"parameter '(\w+)'", str(exc))
             if m:
@@ -235,7 +255,7 @@ class SimulatorNode(Node):
         else:
             self._cmd_sub = self.create_subscription(Float64MultiArray, "command", self._on_freerun_command,
                                                      qos.FREERUN_COMMAND)
-            self._timer = self.create_timer(sys_.dt / p["realtime_factor"], self._tick)
+            self._timer = self.create_timer(self._tick_period, self._tick)
 
     # ----------------------------------------------------------------- parameters
 
@@ -325,7 +345,7 @@ class SimulatorNode(Node):
         if not force and now < self._sensor_next:
             return
         self._sensor_next = now + self._sensor_period
-        s = self._states[0]
+        s = self._obs[0]  # what the sensors report (bench noise included)
         obs = self.system.observation
         if obs is not None:
             s = obs.state_to_physical(s)
@@ -346,7 +366,7 @@ class SimulatorNode(Node):
         self._sensor_pub.publish(msg)
 
     def _publish_state(self) -> None:
-        out = states_to_msg(self._states, episode_id=self._episode, step=self._step, state_names=self._names,
+        out = states_to_msg(self._obs, episode_id=self._episode, step=self._step, state_names=self._names,
                             stamp=self.get_clock().now().to_msg(), frame_id=self.p["frame_id"], msg=self._out)
         self._state_pub.publish(out)
         self._last_state_msg = out
@@ -390,6 +410,19 @@ class SimulatorNode(Node):
                                 f"commands, {self.counters['rejected_resets']} resets)")
         self._publish_diagnostics()
 
+    # ----------------------------------------------------------------- bench conditions
+
+    def _start_conditions(self) -> None:
+        """New episodes at ``self._states``: the bench conditions' buffers cleared, the rows' noise
+        drawn (core.systems.conditions, the in-process environments' implementation); ``_obs``
+        is what is published."""
+        c = self.system.conditions
+        self._run = None if c is None else c.runner(self._m, self._k, self.system.horizon)
+        self._obs = self._states if self._run is None else self._run.reset(self._states)
+
+    def _observe(self) -> None:
+        self._obs = self._states if self._run is None else self._run.observe(self._states)
+
     # ----------------------------------------------------------------- reset
 
     def _check_first_step(self, states: np.ndarray) -> None:
@@ -417,6 +450,7 @@ class SimulatorNode(Node):
                 response.message = f"{self.get_fully_qualified_name()}: {exc}"
                 return response
             self._states = states
+            self._start_conditions()
             self._episode = int(request.episode_id)
             self._step = 0
             self._has_episode = True
@@ -461,10 +495,14 @@ class SimulatorNode(Node):
             return self._reject("command", f"non-finite action {float(a[tuple(bad)])!r} at env {bad[0]}, "
                                            f"action {bad[1]}")
         try:
-            states = self.system.step(self._states, a)
+            run = self._run
+            states = self.system.step(self._states, a if run is None else run.command(a))
+            if run is not None:
+                states = run.after_step(states)
         except ValueError as exc:
             return self._reject("command", str(exc))
         self._states = states
+        self._observe()
         self._step += 1
         self._last_cmd = msg
         self._last_actions = a
@@ -530,8 +568,12 @@ class SimulatorNode(Node):
             if self._last_actions.shape[0] != self._states.shape[0]:
                 self._last_actions = np.zeros((self._states.shape[0], self._k))
             try:
+                run = self._run
                 with np.errstate(all="ignore"):
-                    nxt = self.system.step(self._states, self._last_actions)
+                    nxt = self.system.step(self._states, self._last_actions if run is None
+                                           else run.command(self._last_actions))
+                    if run is not None:
+                        nxt = run.after_step(nxt)
                 if not np.isfinite(nxt).all():
                     raise ValueError("the state diverged (not finite); holding the last finite state until a reset")
                 self._states = nxt
@@ -541,6 +583,7 @@ class SimulatorNode(Node):
                 self.get_logger().error(self._last_error, throttle_duration_sec=1.0)
             if self._angles:
                 self._states[:, self._angles] = wrap_angles(self._states[:, self._angles], self._periods)
+            self._observe()
             self._step += 1
             self.counters["steps"] += 1
             self._publish_state()

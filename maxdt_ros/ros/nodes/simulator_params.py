@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from ..params import Param, nonnegative, one_of, positive
+from ..params import MAX_TIMER_PERIOD_S, MIN_TIMER_PERIOD_S, Param, nonnegative, one_of, positive, rate
 
 NODE_NAME = "simulator"
 
@@ -31,15 +31,30 @@ PARAMETERS = [
     Param("seed", 0, "int", "seed of the free-run start states only (the dynamics are deterministic)",
           lambda v: None if v >= 0 else "must be >= 0 (a numpy seed)"),
     Param("realtime_factor", 1.0, "float", "free-run: simulated seconds per wall second (timer period dt / "
-          "factor)", lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
+          f"factor, between {MIN_TIMER_PERIOD_S:g} and {MAX_TIMER_PERIOD_S:g} s)",
+          lambda v: None if math.isfinite(v) and v > 0 else "must be > 0"),
     Param("joint_states_rate", 50.0, "float", "lock-step: at most this many joint_states/imu messages per "
           "second (0: none); free-run publishes one per tick", nonnegative),
     Param("frame_id", "", "str", "header.frame_id of the published messages"),
     Param("observe", "", "str", "another sensor convention, a YAML/JSON mapping (maxdt_ros.core.systems.observe): "
           "state/action order, units and signs, yaw_turn (quadrotor); e.g. '{yaw_turn: 90}' or "
           "'{state: [[theta, -deg], [x, 100], [theta_dot, -deg], [x_dot, 100]]}'; \"\" = the model's coordinates"),
+    Param("actuation_delay", 0, "int", "bench conditions (maxdt_ros.core.systems.conditions): the command is "
+          "applied this many whole control steps late (a reset clears the buffer, which starts at zero)",
+          lambda v: None if 0 <= v <= 1000 else "must be whole control steps in [0, 1000]"),
+    Param("actuator_lag", 0.0, "float", "first-order actuator lag time constant in seconds (0: none)",
+          lambda v: None if math.isfinite(v) and v >= 0 else "must be a time constant >= 0"),
+    Param("sensor_noise", [0.0], "float_list", "Gaussian noise std on each published (observed) state coordinate, "
+          "in the task's units: one value (every coordinate) or one per coordinate; 0 = none"),
+    Param("disturbance", [0.0], "float_list", "a random force/torque each step: Gaussian std per action "
+          "coordinate, added to the applied action; one value or one per action; 0 = none"),
+    Param("process_noise", [0.0], "float_list", "Gaussian noise std added to each true state coordinate after "
+          "each step; one value or one per coordinate; 0 = none"),
+    Param("noise_seed", 0, "int", "seed of the bench noise (drawn per environment from its reset start state, "
+          "so the same starts meet the same noise in-process and here)",
+          lambda v: None if v >= 0 else "must be >= 0"),
     Param("diagnostics_rate", 1.0, "float", "~/status (JSON) and /diagnostics (DiagnosticArray) are published "
-          "this often, and at once on a reset or a rejection", positive),
+          "this often, and at once on a reset or a rejection", rate),
 ]
 
 #: how the physical parameters' descriptions end (``ros2 param describe``)

@@ -7,6 +7,7 @@ Run a graph experiment: nodes as processes, results in runs/<time>-<name>/ (see
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .experiment import config_dirs
@@ -41,12 +42,13 @@ def _cmd_run(args) -> int:
                 first = next((ln[1:].strip() for ln in f.read_text().splitlines() if ln.startswith("#")), "")
                 print(f"{f.stem:20s} {first}  ({f})")
         return 0
+    prog = getattr(args, "prog", "maxdt run")
     if args.resume is not None and args.config is not None:
-        print("maxdt run: error: give either CONFIG or --resume RUN_DIR, not both", flush=True)
+        print(f"{prog}: error: give either CONFIG or --resume RUN_DIR, not both", flush=True)
         return EXIT_CONFIG
     rc, _ = run_experiment(args.config or ("demo" if args.resume is None else None), args.out, args.seed,
                            log=lambda s: print(s, flush=True), resume=args.resume, record=args.record,
-                           hold=args.hold)
+                           hold=args.hold, prog=prog)
     return rc
 
 
@@ -54,21 +56,34 @@ def register_run(sub) -> None:
     s = sub.add_parser("run", help="run a graph experiment: nodes as processes, results in runs/<time>-<name>/",
                        description=DESCRIPTION)
     _add_arguments(s)
-    s.set_defaults(func=_cmd_run)
+    s.set_defaults(func=_cmd_run, prog="maxdt run")
 
 
 def main(argv: list[str] | None = None) -> int:
     """``ros2 run maxdt_ros orchestrator CONFIG [--out DIR] [--seed S]``."""
     p = argparse.ArgumentParser(prog="orchestrator", description=DESCRIPTION)
     _add_arguments(p)
+    p.set_defaults(prog="orchestrator")
     argv = sys.argv[1:] if argv is None else argv
     if "--ros-args" in argv:  # `ros2 run` may append ROS arguments; the orchestrator takes none
         argv = argv[: argv.index("--ros-args")]
     args = p.parse_args(argv)
     try:
-        return _cmd_run(args)
+        rc = _cmd_run(args)
     except KeyboardInterrupt:
-        return EXIT_INTERRUPTED
+        rc = EXIT_INTERRUPTED
+    if _launched_as_orchestrator():
+        from ..process import exit_now
+
+        exit_now(rc)  # a late signal of a burst would kill a cleanly stopped run (as in ``maxdt``)
+    return rc
+
+
+def _launched_as_orchestrator() -> bool:
+    orig = list(getattr(sys, "orig_argv", []))
+    if "-m" in orig[:-1] and orig[orig.index("-m") + 1] in ("maxdt_ros.ros.orchestrator", __name__):
+        return True
+    return bool(sys.argv) and os.path.basename(sys.argv[0]) == "orchestrator"
 
 
 if __name__ == "__main__":

@@ -164,7 +164,7 @@ def load_graph_experiment(name_or_path: str, seed: int | None = None):
         raise ConfigError(f"{path}: {exc}") from None
     if seed is not None:
         exp.seed = int(seed)
-    sc = load_scenario(exp.scenario, quick=exp.quick, overrides=exp.overrides or None)
+    sc = _scenario_with_overrides(exp, path)
     check_row(exp, sc, path)
     # the nodes run in the run folder: a scenario's bags are named from where the run was started
     bags = {k: str(Path(getattr(sc, k)).expanduser().resolve()) for k in ("source_bag", "target_bag")
@@ -172,6 +172,28 @@ def load_graph_experiment(name_or_path: str, seed: int | None = None):
     if bags:
         sc = dataclasses.replace(sc, **bags)
     return exp, sc, path
+
+
+def _scenario_with_overrides(exp: GraphExperiment, path: Path):
+    """The experiment's scenario with its ``overrides``; a value the overrides made wrong is blamed on
+    the experiment file and the override's key, not on the scenario file (which is fine without them)."""
+    from ...core.config import ConfigError
+    from ...experiments.suite import load_scenario, scenario_path
+
+    try:
+        return load_scenario(exp.scenario, quick=exp.quick, overrides=exp.overrides or None)
+    except ConfigError as exc:
+        if not exp.overrides:
+            raise
+        try:
+            load_scenario(exp.scenario, quick=exp.quick)
+        except ConfigError:
+            raise exc from None  # the scenario itself is wrong: its own message
+        text, prefix = str(exc), f"{scenario_path(exp.scenario)}: "
+        text = text[len(prefix):] if text.startswith(prefix) else text
+        key, sep, rest = text.partition(": ")
+        where = f"overrides.{key}: {rest}" if sep and " " not in key else f"overrides: {text}"
+        raise ConfigError(f"{path}: {where} (scenario {exp.scenario})") from None
 
 
 def _plain(obj):

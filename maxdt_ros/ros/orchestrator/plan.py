@@ -41,6 +41,16 @@ def _task_parameters(task) -> dict:
         p["start_spread"] = [float(v) for v in task.start_spread]
     if getattr(task, "observe", None):
         p["observe"] = json.dumps(task.observe)  # the simulator's parameter is a YAML/JSON string
+    # bench conditions (core.systems.conditions): the simulator node's parameters of the same names
+    for key in ("actuation_delay", "noise_seed"):
+        if getattr(task, key, None) is not None:
+            p[key] = int(getattr(task, key))
+    if getattr(task, "actuator_lag", None) is not None:
+        p["actuator_lag"] = float(task.actuator_lag)
+    for key in ("sensor_noise", "disturbance", "process_noise"):
+        v = getattr(task, key, None)
+        if v is not None:
+            p[key] = [float(x) for x in (v if isinstance(v, (list, tuple)) else [v])]
     return p
 
 

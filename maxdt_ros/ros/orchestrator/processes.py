@@ -4,24 +4,41 @@ watch, restart and stop (SIGINT -> SIGTERM -> SIGKILL by process group, on timer
 from __future__ import annotations
 
 import os
+import signal
 import time
 
 from .experiment import FINISHING
 from .plan import PlannedNode
 
-__all__ = ["NodeProcesses", "NodeFailed", "Stop", "on_sigint", "on_sigterm"]
+__all__ = ["NodeProcesses", "NodeFailed", "Stop", "StopSignals"]
 
 
 class Stop(Exception):
     """SIGTERM to the orchestrator (handled like SIGINT)."""
 
 
-def on_sigterm(signum, frame):  # pragma: no cover - signal handler
-    raise Stop()
+class StopSignals:
+    """SIGINT and SIGTERM to the orchestrator, as a flag its loops look at (:meth:`check`, after
+    each bounded wait: at least every 0.5 s). The handler only assigns attributes (no lock, no
+    exception raised between two arbitrary bytecodes), so any number of signals in any order,
+    during start-up, the run or the clean-up, ends the run once, cleanly."""
 
+    def __init__(self) -> None:
+        self.signum: int | None = None  # the first signal
+        self.count = 0
 
-def on_sigint(signum, frame):  # pragma: no cover - signal handler
-    raise KeyboardInterrupt()
+    def handler(self, signum, frame) -> None:  # noqa: ARG002 - runs in the main thread, re-entrantly
+        self.count += 1
+        if self.signum is None:
+            self.signum = signum
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt (SIGINT) or :class:`Stop` (SIGTERM) once a signal came."""
+        if self.signum is None:
+            return
+        if self.signum == signal.SIGTERM:
+            raise Stop()
+        raise KeyboardInterrupt()
 
 
 def _tail(text: str, lines: int = 15) -> str:
@@ -77,7 +94,7 @@ class NodeProcesses:
         from ..process import NodeProcess
 
         proc = NodeProcess(node.key, self._command(node, resume=resume), env=self.env,
-                           log_path=self.dir / "logs" / f"{node.key}.log", cwd=str(self.dir))
+                           log_path=self.dir / "logs" / f"{node.key}.log", cwd=str(self.dir), node=True)
         self.procs[node.key] = proc
         return proc
 

@@ -186,7 +186,12 @@ class RunResults:
             tsys = self.sc.target.build()
             ev = self.sc.evaluation
             starts = tsys.sample_start(np.random.default_rng(ev.seed), ev.starts)
-            return evaluate(InProcessEnv(tsys), lqr_policy(tsys, self.sc.transfer.sigma), starts)
+            star = lqr_policy(tsys, self.sc.transfer.sigma)
+            if getattr(tsys, "conditions", None) is not None:  # a bench: the suite's cached J* policy
+                from ...experiments.suite import reference
+
+                star = reference(self.sc, tsys, log=lambda *a: None)[0]
+            return evaluate(InProcessEnv(tsys), star, starts)
         except Exception:  # noqa: BLE001 - the reference is optional (e.g. no LQR solution)
             return None
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from .experiment import FINISHING, GraphExperiment, _plain, load_graph_experiment, load_resume, scenario_dict
 from .plan import plan_nodes, write_params_file
-from .processes import NodeFailed, NodeProcesses, Stop, on_sigint, on_sigterm
+from .processes import NodeFailed, NodeProcesses, Stop, StopSignals
 from .results import RunResults
 
 __all__ = ["Run", "run_experiment", "EXIT_OK", "EXIT_FAILED", "EXIT_CONFIG", "EXIT_INTERRUPTED"]
@@ -106,10 +106,11 @@ class Run(NodeProcesses, RunResults):
             return EXIT_OK
         self.env = self._environment()
         self._announce()
-        prev_term = signal.signal(signal.SIGTERM, on_sigterm)
+        self.signals = StopSignals()
+        prev_term = signal.signal(signal.SIGTERM, self.signals.handler)
         # installed explicitly: a process started by a non-interactive shell's `&` inherits SIGINT as
         # SIG_IGN, and Python then never raises KeyboardInterrupt (the run would ignore every Ctrl-C)
-        prev_int = signal.signal(signal.SIGINT, on_sigint)
+        prev_int = signal.signal(signal.SIGINT, self.signals.handler)
         ctx = None
         rc = EXIT_FAILED
         try:
@@ -120,6 +121,7 @@ class Run(NodeProcesses, RunResults):
             ctx = rclpy.Context()
             rclpy.init(context=ctx, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
             self._open(ctx)
+            self.signals.check()
             self._start_nodes()
             self._follow()
             self.status = "ok"
@@ -156,6 +158,7 @@ class Run(NodeProcesses, RunResults):
     def _start_nodes(self) -> None:
         """Every local node as its own process; for an external one, the command to run on its host."""
         for node in self.plan:
+            self.signals.check()
             if node.external:
                 self.log(f"  {node.key}: external, waiting for {node.fqn}; on its host run:\n"
                          f"    {self._external_hint(node)}")
@@ -240,6 +243,7 @@ class Run(NodeProcesses, RunResults):
         wanted = {n.fqn: n.key for n in self.plan}
         seen: set[str] = set()
         while True:
+            self.signals.check()
             seen |= self._look_at_graph()
             self._check_children(finished)
             # a learner that already finished (exit 0) was up, even if this node never saw it
@@ -262,6 +266,7 @@ class Run(NodeProcesses, RunResults):
         next_look = time.monotonic() + 1.0
         while True:
             executor.spin_once(timeout_sec=0.2)
+            self.signals.check()
             self._check_children(finished)
             if time.monotonic() > next_look:
                 self._look_at_graph()
@@ -288,6 +293,7 @@ class Run(NodeProcesses, RunResults):
         try:
             while True:
                 self._executor.spin_once(timeout_sec=0.5)
+                self.signals.check()
                 self._check_children(finished)
         except (KeyboardInterrupt, Stop):
             self.log("stopping the held graph")
@@ -348,9 +354,9 @@ class Run(NodeProcesses, RunResults):
 
 def run_experiment(config: str | None, out: str | Path = "runs", seed: int | None = None, log=print, *,
                    resume: str | Path | None = None, record: bool = False,
-                   hold: bool = False) -> tuple[int, Path | None]:
+                   hold: bool = False, prog: str = "maxdt run") -> tuple[int, Path | None]:
     """Run one graph experiment (or, with ``resume``, continue the run in that folder); returns
-    (exit code, run folder)."""
+    (exit code, run folder). ``prog`` starts its error lines (``maxdt run``, ``orchestrator``)."""
     from ...core.config import ConfigError
 
     try:
@@ -359,8 +365,14 @@ def run_experiment(config: str | None, out: str | Path = "runs", seed: int | Non
         else:
             exp, sc, path = load_graph_experiment(config, seed)
     except ConfigError as exc:
-        log(f"maxdt run: error: {exc}")
+        log(f"{prog}: error: {exc}")
         return EXIT_CONFIG, None
-    run = Run(exp, sc, path, Path(out), log=log, resume_dir=Path(resume) if resume is not None else None,
-              record=record, hold=hold)
+    try:
+        run = Run(exp, sc, path, Path(out), log=log, resume_dir=Path(resume) if resume is not None else None,
+                  record=record, hold=hold)
+    except OSError as exc:
+        where = f"--resume {resume}" if resume is not None else f"--out {out}"
+        log(f"{prog}: error: {where}: cannot create the run folder: {exc.strerror or exc}"
+            + (f" ({exc.filename})" if exc.filename else ""))
+        return EXIT_CONFIG, None
     return run.execute(), run.dir
