@@ -6,6 +6,9 @@ integrates the same system (in-process here, a simulator node over topics in ``m
 gives the same numbers for the same seed. A task with bench conditions (actuation delay, lag,
 sensor noise, disturbances: :mod:`maxdt_ros.core.systems.conditions`) is stepped through them by
 every backend; ``reset`` clears the delay buffer and the states returned are the observed ones.
+A backend that keeps the true states offers them as ``true_states`` after each ``reset``/``step``
+(None where the observed states are the true ones, i.e. no sensor noise; a backend without the
+attribute, such as the ROS-backed one, has none to give): what success and falls are judged on.
 """
 
 from __future__ import annotations
@@ -59,6 +62,15 @@ class InProcessEnv:
         if self._states is None:
             raise RuntimeError("step() before reset(): call reset(initial_states) first")
         return self._states
+
+    @property
+    def true_states(self) -> np.ndarray | None:
+        """The true states (n, m) of the last reset/step where they differ from those returned
+        (a task with sensor noise); None otherwise (the returned states are the true ones)."""
+        run = self._run
+        if run is None or run.c.sensor_noise is None or self._states is None:
+            return None
+        return self._states.copy()
 
     def reset(self, initial_states) -> np.ndarray:
         self._states = self.system.check_states(initial_states).copy()
@@ -172,6 +184,16 @@ class SplitEnv:
             parts = [self._call(i, e.receive) for i, e in enumerate(envs)]
         else:
             parts = [self._call(i, e.step, a[lo:hi]) for i, (e, (lo, hi)) in enumerate(zip(envs, self._blocks))]
+        return np.concatenate(parts, axis=0)
+
+    @property
+    def true_states(self) -> np.ndarray | None:
+        """The blocks' true states (see :attr:`InProcessEnv.true_states`), gathered in block order;
+        None unless every environment of the last reset has them."""
+        envs = self.envs[: len(self._blocks)]
+        parts = [getattr(e, "true_states", None) for e in envs]
+        if not parts or any(p is None for p in parts):
+            return None
         return np.concatenate(parts, axis=0)
 
     def recover(self, exc: Exception, attempt: int) -> bool:

@@ -14,7 +14,8 @@ from scipy.spatial import cKDTree
 
 __all__ = ["local_procrustes", "procrustes_measure", "t_interval", "mean_ci", "auc", "auc_ratio", "gap_closed",
            "success", "log_cost_ratio", "episodes_to_threshold", "paired_ci", "realised_fraction", "scalar_distance",
-           "cross_domain_procrustes", "FallCounter", "best_reaching", "rank_candidates", "SUCCESS_TOLERANCE"]
+           "cross_domain_procrustes", "FallCounter", "best_reaching", "rank_candidates", "SUCCESS_TOLERANCE",
+           "judged_states"]
 
 
 def _points(X, name: str) -> np.ndarray:
@@ -172,15 +173,30 @@ def gap_closed(j_transfer0, j_random0, j_star) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- is the task solved
 
+def judged_states(rollouts) -> np.ndarray:
+    """The states a rollout is judged on (success, falls): its true states where it has them
+    (``rollouts.true_states``, a task with sensor noise), else the states returned.
+
+    A robot falls when its true state leaves the safe box, not when a noisy reading does; the
+    rewards stay those of the observed states (what the learners see).
+    """
+    true = getattr(rollouts, "true_states", None)
+    return rollouts.states if true is None else true
+
+
 def success(system, states) -> np.ndarray:
     """Per trajectory: it never leaves the safe box and ends inside the start region.
 
-    ``states`` (n, H+1, m), deterministic rollouts of a policy. The start region is
+    ``states`` (n, H+1, m) of deterministic rollouts of a policy, or the
+    :class:`~maxdt_ros.core.pg.Rollouts` themselves: then they are judged on
+    :func:`judged_states` (the true states under sensor noise). The start region is
     ``goal ± start_spread``; the safe box ``goal ± SAFE_FACTOR · start_spread`` (see
     :func:`maxdt_ros.core.pg.safe_box`). A policy that stabilises the target passes both.
     """
     from .pg import left_box
 
+    if hasattr(states, "states"):
+        states = judged_states(states)
     s = np.asarray(states, dtype=np.float64)
     inside_start = np.all(np.abs(s[:, -1] - system.goal) <= np.asarray(system.start_spread) + 1e-12, axis=-1)
     return inside_start & ~left_box(system, s)[:, -1]
@@ -260,7 +276,9 @@ class FallCounter:
     Every ``reset`` starts a batch of episodes; the rows equal to ``eval_starts`` (a whole batch, or
     the deterministic tail :func:`~maxdt_ros.core.pg.rollout_with_eval` appends) are evaluations,
     not episodes spent, and are not counted. Everything else is passed through unchanged (the
-    states returned are the wrapped environment's), so a row's numbers do not change.
+    states returned are the wrapped environment's), so a row's numbers do not change. A fall is
+    judged on the wrapped environment's ``true_states`` where it offers them (sensor noise: a
+    noisy reading outside the box is no fall), else on the states returned.
     """
 
     def __init__(self, env, eval_starts=None) -> None:
@@ -282,7 +300,9 @@ class FallCounter:
             self._done.append(self._live)
         self._live = None
 
-    def _out(self, s: np.ndarray) -> np.ndarray:
+    def _out(self, observed) -> np.ndarray:
+        true = getattr(self.env, "true_states", None)
+        s = np.asarray(observed if true is None else true)
         return np.any(np.abs(s[: self._live.size] - self._goal) > self._box, axis=-1)
 
     def reset(self, initial_states):
@@ -294,13 +314,13 @@ class FallCounter:
             n -= e.shape[0]
         out = self.env.reset(initial_states)
         self._live = np.zeros(n, dtype=bool)
-        self._live |= self._out(np.asarray(out))
+        self._live |= self._out(out)
         return out
 
     def step(self, actions):
         out = self.env.step(actions)
         if self._live is not None and self._live.size:
-            self._live |= self._out(np.asarray(out))
+            self._live |= self._out(out)
         return out
 
     def falls(self) -> np.ndarray:

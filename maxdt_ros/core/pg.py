@@ -82,12 +82,18 @@ class Rollouts:
     """A batch of n trajectories of horizon H.
 
     ``states`` (n, H+1, m) includes the start state; ``actions`` (n, H, k) are the sampled
-    actions (before saturation: the likelihood is of these); ``rewards`` (n, H).
+    actions (before saturation: the likelihood is of these); ``rewards`` (n, H). ``states`` are
+    what the environment returned (under sensor noise the observed states: what the policy acted
+    on and the rewards are computed from); ``true_states`` (n, H+1, m), where the environment
+    offers them (``env.true_states``, a task with sensor noise in-process), are the plant's true
+    states, on which success and falls are judged (:func:`~maxdt_ros.core.metrics.judged_states`);
+    None where the returned states are the true ones.
     """
 
     states: np.ndarray
     actions: np.ndarray
     rewards: np.ndarray
+    true_states: np.ndarray | None = None
 
     @property
     def returns(self) -> np.ndarray:
@@ -229,6 +235,12 @@ def _rollout_once(env, policy, initial_states, horizon, rng, reward_fn, determin
     states = np.empty((n, horizon + 1, m))
     actions = np.empty((n, horizon, k))
     states[:, 0] = s
+    # the true states where the environment keeps them apart from the observed ones (sensor noise)
+    true = getattr(env, "true_states", None)
+    true_states = None
+    if true is not None:
+        true_states = np.empty((n, horizon + 1, m))
+        true_states[:, 0] = true
     # rows [0, split) act with noise, rows [split, n) deterministically (the evaluation riding along)
     split = n if deterministic_tail is None else n - deterministic_tail
     for t in range(horizon):
@@ -241,8 +253,10 @@ def _rollout_once(env, policy, initial_states, horizon, rng, reward_fn, determin
         actions[:, t] = a
         s = env.step(a)
         states[:, t + 1] = s
+        if true_states is not None:
+            true_states[:, t + 1] = env.true_states
     rewards = (reward_fn or task_reward(env))(states, actions)
-    return Rollouts(states, actions, rewards)
+    return Rollouts(states, actions, rewards, true_states)
 
 
 def rollout_with_eval(env, policy, starts, eval_starts, horizon, rng, reward_fn=None, eval_reward_fn=None):
@@ -276,7 +290,8 @@ def rollout_with_tail(env, policy, starts, tail_starts, horizon, rng, reward_fn=
             rng.bit_generator.state = saved
     tr_s, tr_a = both.states[:n], both.actions[:n]
     ev_s, ev_a = both.states[n:], both.actions[n:]
-    train = Rollouts(tr_s, tr_a, (reward_fn or task_reward(env))(tr_s, tr_a))
+    train = Rollouts(tr_s, tr_a, (reward_fn or task_reward(env))(tr_s, tr_a),
+                     None if both.true_states is None else both.true_states[:n])
     return train, (tail_reward_fn or bounded_reward(env))(ev_s, ev_a).mean(axis=1)
 
 

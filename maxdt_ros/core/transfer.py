@@ -539,7 +539,7 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
             pol = theta0 if not pols else start_policy(name, cfg, tsys, random_policy, **kw)
             ro = rollout(target_env, pol, starts, None, None, bounded_reward(target_env))  # = evaluate()
             selection[name] = float(ro.returns.mean())
-            scored[name] = (selection[name], float(success(tsys, ro.states).mean()))
+            scored[name] = (selection[name], float(success(tsys, ro).mean()))  # on the true states
             pols.setdefault(name, pol)
         theta0 = pols[rank_candidates(scored)]
         selection["success"] = {k: v[1] for k, v in scored.items()}

@@ -343,7 +343,7 @@ def _row_record(tenv, policy_curve, episodes0: int, z: int, eval_starts, first, 
     tsys = tenv.system
     curve = [float(v) for v in policy_curve]
     episodes = [episodes0 + z * i for i in range(len(curve))]
-    succ = [float(metrics.success(tsys, rollout(tenv, p, eval_starts, None, None).states).mean()) for p in (first, last)]
+    succ = [float(metrics.success(tsys, rollout(tenv, p, eval_starts, None, None)).mean()) for p in (first, last)]
     return {"episodes": episodes, "curve": curve, "start_episodes": int(episodes0), "success": succ,
             "theta0": first.theta.tolist(), **(extra or {})}
 
