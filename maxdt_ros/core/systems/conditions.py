@@ -16,7 +16,11 @@ t, with c_t the command the policy sent (the task's action coordinates and units
     y_t = s_t + v_t                       v_t ~ N(0, diag(sensor_noise²)): what reset/step return
 
 The environment keeps the true state s; everything a learner sees (reset's and step's return) is
-y. Rewards and success are therefore measured on what the robot reports, as on a bench.
+y. Rewards (and so J, J* and the curves) are therefore measured on what the robot reports, as on
+a bench. Success and falls are judged on s (a robot falls when it leaves the safe box, not when a
+noisy reading does): the in-process environments offer it as ``true_states`` under sensor noise,
+rollouts record it (``Rollouts.true_states``) and :func:`~maxdt_ros.core.metrics.judged_states`
+picks it; without sensor noise y = s and nothing extra is kept.
 
 Noise is a function of the start state, not of a stream that advances: row i's draws for the
 whole episode come from ``SeedSequence([noise_seed, bits of row i's start state])``. So the same
