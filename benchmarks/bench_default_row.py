@@ -39,6 +39,11 @@ CANDIDATES = {
     "mapped_source_zero": {"init_start": "mapped", "init_method": "none", "candidates": ["source", "zero"],
                            "trace_policy": "zero"},
     "fit_source": {"init_start": "mapped", "init_method": "fit", "candidates": ["source"], "trace_policy": "zero"},
+    # the default since session 9: the model_arx row's LQR, pi*_S and the mapped pi*_S on 5 starts
+    "arx_source_mapped": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
+                          "trace_policy": "zero", "select_starts": 5},
+    "arx_source_mapped_20": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
+                             "trace_policy": "zero"},
 }
 
 #: dev task variants: other targets of the same scenarios (never reported, never in config/experiments)

@@ -54,7 +54,7 @@ __all__ = [
 ]
 
 #: where line 8 starts (``TransferConfig.init_start``) and how it gets θ_T⁽⁰⁾ (``init_method``)
-INIT_STARTS = ("random", "zero", "mapped", "source")
+INIT_STARTS = ("random", "zero", "mapped", "source", "arx")
 INIT_METHODS = ("track", "fit", "fit_track", "none")
 
 #: the horizon curriculum each target system needs in line 8 (that of π*_S on the system)
@@ -121,11 +121,15 @@ class TransferConfig:
         needs; the ideal reflection brings its own), then tracking PG from there (``fit_track``);
         or the start itself (``none``: zero-shot).
     candidates : tuple of str
-        Other starts (of ``INIT_STARTS``) to compare with θ_T⁽⁰⁾ on the m line-3 start states,
-        deterministically (m target episodes each, counted); the best is kept (success first, then
+        Other starts (of ``INIT_STARTS``) to compare with θ_T⁽⁰⁾ on the m line-3 start states
+        (the first ``select_starts`` of them, if set),
+        deterministically (one target episode per start each, counted); the best is kept (success first, then
         return: :func:`initial_target_policy`). E.g. ``[source]``
         keeps π*_S where it already works better than the mapped policy (skipped, as ``None``,
         where the tasks' dims differ; with no candidate left nothing is evaluated or spent).
+    select_starts : int, optional
+        The selection scores each candidate on the first ``select_starts`` line-3 starts only
+        (default: all m): fewer target episodes for a coarser comparison.
     fit_ridge : float
         Relative ridge of ``fit`` (:func:`~maxdt_ros.core.handover.fit_policy`).
     trace_policy : {"random", "zero"}
@@ -171,6 +175,7 @@ class TransferConfig:
     candidates: tuple[str, ...] = ()
     fit_ridge: float = 1e-6
     trace_policy: str = "random"
+    select_starts: int | None = None
 
     def __post_init__(self) -> None:
         if self.trace_policy not in ("random", "zero"):
@@ -189,6 +194,9 @@ class TransferConfig:
             self.aligner = {"name": self.aligner}
         if not isinstance(self.aligner, dict) or not isinstance(self.aligner.get("name"), str):
             raise ValueError(f"aligner: expected a name or a mapping with 'name', got {self.aligner!r}")
+        if self.select_starts is not None and (not isinstance(self.select_starts, (int, np.integer))
+                                               or isinstance(self.select_starts, bool) or self.select_starts < 1):
+            raise ValueError(f"select_starts must be a positive integer or null, got {self.select_starts!r}")
         for name in ("n_source", "n_target", "k", "stride", "m", "init_repeats"):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
@@ -403,8 +411,11 @@ def initialise_target(target_env: BatchedEnv, source_env: BatchedEnv, source_pol
 
 def start_policy(name: str, cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy,
                  source_policy: LinearGaussianPolicy | None = None, mapping: InterStateMapping | None = None,
-                 source_system: System | None = None) -> LinearGaussianPolicy:
-    """The policy a start of :data:`INIT_STARTS` names (``random``, ``zero``, ``mapped``, ``source``).
+                 source_system: System | None = None, target_traces=None) -> LinearGaussianPolicy:
+    """The policy a start of :data:`INIT_STARTS` names (``random``, ``zero``, ``mapped``, ``source``, ``arx``).
+
+    ``arx``: the LQR (projected to a static gain) of a delay-aware ARX model of the target
+    alignment traces (:func:`~maxdt_ros.core.sysid.fit_arx`): the ``model_arx`` row's first policy.
 
     ``mapped``: C · π*_S(χ_S⁺ s_T) with C = :func:`~maxdt_ros.core.handover.action_map`, else
     the target gain the aligner reports for following its reflection; a mapping with neither
@@ -415,6 +426,8 @@ def start_policy(name: str, cfg: TransferConfig, target_system: System, random_p
         return random_policy
     if name == "zero":
         return LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma, random_policy.features)
+    if name == "arx":
+        return arx_policy(tsys, target_traces, random_policy.sigma)
     if source_policy is None:
         raise ValueError(f"start {name!r} needs the source policy")
     if name == "source":
@@ -434,6 +447,19 @@ def start_policy(name: str, cfg: TransferConfig, target_system: System, random_p
         return mapped_policy(source_policy, mapping, sigma=random_policy.sigma, gain=gain)
     raise ValueError(f"start 'mapped': aligner {mapping.metadata.get('aligner', '?')!r} gives neither an action "
                      f"map nor a reflection gain")
+
+
+def arx_policy(target_system: System, target_traces, sigma) -> LinearGaussianPolicy:
+    """The ``arx`` start (see :func:`start_policy`); ValueError where the traces are missing or no
+    static gain stabilises the fitted model."""
+    from .align.dynamics import DEFAULTS
+    from .lqr import lqr_policy
+    from .sysid import arx_lqr, fit_arx
+
+    if target_traces is None or getattr(_traces(target_traces), "actions", None) is None:
+        raise ValueError("start 'arx' needs the target alignment traces with their actions")
+    model = fit_arx(_traces(target_traces), target_system, ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
+    return lqr_policy(target_system, sigma, solution=arx_lqr(model, target_system))
 
 
 def trace_sigma(system: System, sigma) -> np.ndarray:
@@ -504,10 +530,19 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
     all of them), while noise of one or two starts leaves the choice to the cost.
     """
     tsys, ssys = target_env.system, source_env.system
-    kw = dict(source_policy=source_policy, mapping=mapping, source_system=ssys)
-    start = initial_policy(cfg, tsys, random_policy, **kw)
+    kw = dict(source_policy=source_policy, mapping=mapping, source_system=ssys, target_traces=target_traces)
     method = cfg.init_method
-    hist = PGResult(policy=start.copy())
+    # π*_S as it is is no candidate between tasks of other dims (recorded as None)
+    usable = [c for c in cfg.candidates if c != "source" or source_policy.theta.shape == random_policy.theta.shape]
+    try:
+        start = initial_policy(cfg, tsys, random_policy, **kw)
+    except ValueError:
+        # a zero-shot start that cannot be built (a model no static gain stabilises) leaves the
+        # choice to the other candidates
+        if method != "none" or not usable:
+            raise
+        start = None
+    hist = PGResult(policy=start.copy() if start is not None else random_policy.copy())
     episodes = {"line8": 0, "select": 0}
     ref_states = ref_actions = src = None
     if reflected is not None:
@@ -528,22 +563,30 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
                                                     reflected=ref_states)
         episodes["line8"] = len(hist.mean_returns) * cfg.m * cfg.init_repeats
     theta0, selection = start, {}
-    # π*_S as it is is no candidate between tasks of other dims (recorded as None)
-    usable = [c for c in cfg.candidates if c != "source" or source_policy.theta.shape == random_policy.theta.shape]
     selection.update({c: None for c in cfg.candidates if c not in usable})
     if usable:
-        starts = tsys.check_states(start_states)
+        starts = tsys.check_states(start_states)[:cfg.select_starts]
         first = method if method != "none" else cfg.init_start
         pols, scored = {}, {}
         for name in [first] + usable:
-            pol = theta0 if not pols else start_policy(name, cfg, tsys, random_policy, **kw)
+            if name in pols:
+                continue
+            try:
+                pol = theta0 if name == first else start_policy(name, cfg, tsys, random_policy, **kw)
+            except ValueError:
+                pol = None
+            if pol is None:  # a candidate that cannot be built is not scored (and spends nothing)
+                selection[name] = None
+                continue
             ro = rollout(target_env, pol, starts, None, None, bounded_reward(target_env))  # = evaluate()
             selection[name] = float(ro.returns.mean())
             scored[name] = (selection[name], float(success(tsys, ro).mean()))  # on the true states
-            pols.setdefault(name, pol)
+            pols[name] = pol
+        if not scored:
+            raise ValueError(f"no candidate of line 8 could be built ({', '.join([first] + usable)})")
         theta0 = pols[rank_candidates(scored)]
         selection["success"] = {k: v[1] for k, v in scored.items()}
-        episodes["select"] = (1 + len(usable)) * len(starts)
+        episodes["select"] = len(scored) * len(starts)
     return theta0, hist, ref_states, episodes, selection
 
 

@@ -171,7 +171,7 @@ class RunResults:
             for th in thetas:
                 pol = LinearGaussianPolicy(np.asarray(th, dtype=float), np.full(tsys.action_dim, self.sc.transfer.sigma))
                 with np.errstate(over="ignore", invalid="ignore"):
-                    out.append(float(success(tsys, rollout(env, pol, starts, None, None).states).mean()))
+                    out.append(float(success(tsys, rollout(env, pol, starts, None, None)).mean()))  # true states
             return out
         except Exception:  # noqa: BLE001 - optional (an external learner's results are not here)
             return None
