@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from ros_util import Graph, graph, processes_with_env, wait_gone  # noqa: F401  (fixtures)
+from maxdt_ros.experiments import suite as suite_mod  # noqa: E402
 
 from maxdt_interfaces.msg import InterStateMapping as MappingMsg  # noqa: E402
 
@@ -315,8 +316,9 @@ def test_graph_rows_equal_the_in_process_rows(graph, tmp_path, case):
         assert summ["start_episodes"] == rec["start_episodes"]
         assert summ["success"] == rec["success"]
     t = res["learners"]["target"]
-    if case == "transfer":  # zero-shot: no tracking, the mapped policy compared with π*_S as it is
-        assert t["episodes"]["line8"] == 0 and set(t["selection"]) == {"mapped", "source", "success"}
+    if case == "transfer":  # no tracking: the ARX model's LQR, π*_S as it is and the mapped π*_S compared
+        assert t["episodes"]["line8"] == 0 and set(t["selection"]) == {"arx", "mapped", "source", "success"}
+        assert t["episodes"]["select"] == 3 * min(sc.transfer.m, suite_mod.DEFAULT_LINE8["select_starts"])
     if case == "mapped_dynamics":
         assert t["episodes"]["select"] == 0 and t["episodes"]["traces"] == sc.transfer.n_target
     if case == "fit_track":
