@@ -44,6 +44,10 @@ CANDIDATES = {
                           "trace_policy": "zero", "select_starts": 5},
     "arx_source_mapped_20": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
                              "trace_policy": "zero"},
+    "arx_source_mapped_3": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
+                            "trace_policy": "zero", "select_starts": 3},
+    "arx_source_mapped_2": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
+                            "trace_policy": "zero", "select_starts": 2},
 }
 
 #: dev task variants: other targets of the same scenarios (never reported, never in config/experiments)
