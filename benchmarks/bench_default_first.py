@@ -57,7 +57,7 @@ def run_task(scenario: str, overrides: dict | None, seeds: list[int], candidates
         cfg = replace(suite.row_config(sc, suite.line8_config(sc), suite.DEFAULT_ROW), **line8)
         if "select_starts" not in line8:
             cfg = replace(cfg, select_starts=None)
-        lcr, succ, spent, kept = [], [], [], []
+        lcr, succ, spent, kept, checked = [], [], [], [], []
         for seed in seeds:
             try:
                 tr = run_maxdt(senv, env, pi_s, cfg, seed, improve=False)
@@ -68,13 +68,14 @@ def run_task(scenario: str, overrides: dict | None, seeds: list[int], candidates
             lcr.append(float(metrics.log_cost_ratio(evaluate(env, p, es), js)))
             succ.append(float(metrics.success(tsys, rollout(env, p, es, None, None)).mean()))
             spent.append(int(sum(tr.episodes.values())))
-            sel = tr.selection
-            scored = {k: v for k, v in sel.items() if k != "success" and v is not None}
-            kept.append(max(scored, key=scored.get) if scored else line8["init_start"])
+            kept.append(tr.selection.get("chosen", line8["init_start"]))
+            if "model_check" in tr.selection:
+                checked.append(bool(tr.selection["model_check"]["valid"]))
         lc = np.array(lcr)
         out[c] = {"lcr0": [round(v, 3) for v in lcr], "median_lcr0": float(np.median(lc)),
                   "success0": float(np.mean(succ)), "episodes": int(np.median(spent)),
-                  "within_2x": int((lc <= np.log10(2.0)).sum()), "kept": {k: kept.count(k) for k in set(kept)}}
+                  "within_2x": int((lc <= np.log10(2.0)).sum()), "kept": {k: kept.count(k) for k in set(kept)},
+                  "model_valid": int(sum(checked)) if checked else None}
     return out
 
 
@@ -82,7 +83,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default=",".join(NOMINAL + tuple(VARIANTS)))
     ap.add_argument("--seeds", default="1000-1007")
-    ap.add_argument("--candidates", default="mapped_source,arx_source_mapped,arx_source_mapped_20,arx,source_as_is")
+    ap.add_argument("--candidates", default="mapped_source,arx_source_mapped,arx_checked_1.5,arx_source_mapped_20,arx,"
+                                            "source_as_is")
     args = ap.parse_args()
     seeds, cands = _seeds(args.seeds), [c for c in args.candidates.split(",") if c]
     unknown = [c for c in cands if c not in CANDIDATES]
@@ -97,7 +99,8 @@ def main() -> None:
         with warnings.catch_warnings(), np.errstate(over="ignore", invalid="ignore"):
             warnings.simplefilter("ignore")
             out["tasks"][label] = run_task(scenario, over, seeds, cands)
-        print(f"{label}: " + "; ".join(f"{c} {v['median_lcr0']:.2f} ({v['within_2x']}/{len(seeds)}, {v['episodes']} ep)"
+        print(f"{label}: " + "; ".join(f"{c} {v['median_lcr0']:.2f} ({v['within_2x']}/{len(seeds)}, {v['episodes']} ep"
+                                       + (f", model valid {v['model_valid']}" if v.get('model_valid') is not None else "") + ")"
                                        for c, v in out["tasks"][label].items()), file=sys.stderr, flush=True)
     out["wall_time"] = time.perf_counter() - t0
     print(json.dumps(out))

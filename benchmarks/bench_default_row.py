@@ -46,6 +46,10 @@ CANDIDATES = {
                              "trace_policy": "zero"},
     "arx_source_mapped_3": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
                             "trace_policy": "zero", "select_starts": 3},
+    "arx_checked_1.5": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
+                        "trace_policy": "zero", "select_starts": 5, "model_check": 1.5},
+    "arx_checked_2": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
+                      "trace_policy": "zero", "select_starts": 5, "model_check": 2.0},
     "arx_source_mapped_2": {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"],
                             "trace_policy": "zero", "select_starts": 2},
 }

@@ -140,3 +140,64 @@ def test_one_trace_is_split_in_time_and_short_traces_try_short_lags_only():
     assert fit_arx(_delayed_traces(sol.A, sol.B, 2, cp, n=1, h=60), _View(cp), region=None).order == (1, 2, 1)
     short = fit_arx(_delayed_traces(sol.A, sol.B, 1, cp, n=4, h=4), _View(cp), region=None)
     assert all(max(p - 1, d + r - 1) <= 2 for p, d, r in (tuple(map(int, k.split(","))) for k in short.cv_error))
+
+
+class _Linear:
+    """A linear task s′ − g = A (s − g) + B u_{t−delay}, as a batched environment and as the fit sees it."""
+
+    def __init__(self, A, B, delay, view):
+        self.A, self.B, self.delay, self.system = A, B, delay, view
+
+    def check_states(self, s):
+        return np.atleast_2d(np.asarray(s, dtype=np.float64))
+
+    def reset(self, s):
+        self.s = self.check_states(s).copy()
+        self.past = [np.zeros((self.s.shape[0], self.B.shape[1]))] * self.delay
+        return self.s.copy()
+
+    def step(self, u):
+        seq = [np.asarray(u, dtype=np.float64)] + self.past
+        applied = seq[self.delay]
+        self.past = seq[:self.delay]
+        g = self.system.goal
+        self.s = g + (self.s - g) @ self.A.T + applied @ self.B.T
+        return self.s.copy()
+
+
+@pytest.mark.parametrize("delay", [0, 2])
+def test_the_arx_env_predicts_the_identified_system_exactly(delay):
+    """Two independent paths: the fitted model stepped as an environment (ARXEnv) and the true linear
+    system with its input delay, driven by the same actions from the same starts, agree."""
+    from maxdt_ros.core.sysid import ARXEnv
+
+    cp = make_system("cart_pole")
+    sol = lqr(cp)
+    view = _View(cp)
+    view.check_states = lambda s: np.atleast_2d(np.asarray(s, dtype=np.float64))
+    model = fit_arx(_delayed_traces(sol.A, sol.B, delay, cp), view, ridge=0.0, region=None)
+    assert model.order == (1, delay, 1)
+    env, true = ARXEnv(model, view), _Linear(sol.A, sol.B, delay, view)
+    rng = np.random.default_rng(3)
+    starts = cp.goal + 0.5 * cp.start_spread * rng.uniform(-1, 1, (4, cp.state_dim))
+    a, b = env.reset(starts), true.reset(starts)
+    np.testing.assert_array_equal(a, b)
+    for _ in range(30):
+        u = rng.standard_normal((4, cp.action_dim))
+        a, b = env.step(u), true.step(u)
+        np.testing.assert_allclose(a, b, atol=1e-7)
+
+
+def test_the_arx_env_saturates_actions_at_the_task_limit():
+    from maxdt_ros.core.sysid import ARXEnv
+
+    cp = make_system("cart_pole")
+    sol = lqr(cp)
+    model = fit_arx(_delayed_traces(sol.A, sol.B, 0, cp), _View(cp), ridge=0.0, region=None)
+    env = ARXEnv(model, cp)
+    s0 = np.tile(cp.goal, (2, 1))
+    env.reset(s0)
+    big = env.step(np.array([[1e6], [cp.action_limit[0]]]))
+    np.testing.assert_allclose(big[0], big[1], atol=1e-12)  # 1e6 N is applied as the 30 N limit
+    with pytest.raises(RuntimeError, match="reset"):
+        ARXEnv(model, cp).step(np.zeros((1, 1)))

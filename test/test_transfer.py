@@ -330,3 +330,52 @@ def test_a_failed_model_row_is_laid_out_as_its_other_seeds(tmp_path, monkeypatch
     assert len(b["curve"]) == len(a["curve"]) and b["episodes"] == a["episodes"]
     s = summarise(sc, [ok, bad])
     assert s["rows"]["model_arx"]["failed_seeds"] == 1
+
+
+def _cart_pole_line8(**line8):
+    from dataclasses import replace
+
+    from maxdt_ros.experiments.suite import load_scenario, source_policy
+
+    sc = load_scenario("cp_to_cp", quick=True)
+    pi_s, _ = source_policy(sc, log=lambda *a: None)
+    cfg = replace(sc.transfer, init_start="arx", init_method="none", trace_policy="zero", select_starts=5, **line8)
+    tr = run_maxdt(InProcessEnv(sc.source.build()), InProcessEnv(sc.target.build()), pi_s, cfg, 7, improve=False)
+    return tr, cfg
+
+
+def test_the_default_line8_scores_every_candidate_and_keeps_the_ranked_best():
+    from maxdt_ros.core.metrics import rank_candidates
+
+    tr, cfg = _cart_pole_line8(candidates=("source", "zero"))
+    sel = tr.selection
+    scored = {k: (sel[k], sel["success"][k]) for k in ("arx", "source", "zero")}
+    assert sel["chosen"] == rank_candidates(scored) == "arx"  # θ = 0 drops the pole; the model's LQR does not
+    assert tr.episodes == {"traces": cfg.n_target, "line8": 0, "select": 3 * 5}
+    assert "model_check" not in sel
+
+
+def test_a_validated_model_rules_out_candidates_it_predicts_far_worse_and_they_spend_nothing():
+    tr, cfg = _cart_pole_line8(candidates=("zero",), model_check=1.5)
+    chk = tr.selection["model_check"]
+    # the cart-pole's model from noise-only traces predicts its own LQR's cost on the 5 starts
+    assert chk["valid"] and 1 / 1.5 <= chk["measured_over_predicted"] <= 1.5
+    assert chk["ruled_out"] == ["zero"] and tr.selection["zero"] is None
+    assert chk["predicted"]["zero"] < 1.5 * chk["predicted"]["arx"]  # returns: the fall costs far more
+    assert tr.episodes["select"] == 5 and tr.selection["chosen"] == "arx"
+    # a factor no prediction can meet: the model is not trusted and every candidate runs on the target
+    tr2, _ = _cart_pole_line8(candidates=("zero",), model_check=1.0 + 1e-12)
+    assert not tr2.selection["model_check"]["valid"] and tr2.selection["zero"] is not None
+    assert tr2.episodes["select"] == 10
+    np.testing.assert_array_equal(tr2.initial_policy.theta, tr.initial_policy.theta)
+
+
+def test_model_check_and_select_starts_are_validated():
+    from maxdt_ros.core.transfer import TransferConfig
+
+    for bad in (0.5, float("nan"), True, "2"):
+        with pytest.raises(ValueError, match="model_check"):
+            TransferConfig(model_check=bad)
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="select_starts"):
+            TransferConfig(select_starts=bad)

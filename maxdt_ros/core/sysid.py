@@ -21,7 +21,7 @@ import scipy.optimize
 
 from .lqr import LQRSolution
 
-__all__ = ["ARXModel", "ORDERS", "fit_arx", "fit_arx_order", "realise", "arx_lqr", "static_gain_cost"]
+__all__ = ["ARXModel", "ARXEnv", "ORDERS", "fit_arx", "fit_arx_order", "realise", "arx_lqr", "static_gain_cost"]
 
 _FLOOR = 1e-9
 #: the candidate orders (state lags p, input dead time d, input taps r): input lags 0..4 steps
@@ -290,3 +290,46 @@ def arx_lqr(model: ARXModel, system) -> LQRSolution:
     C = np.eye(m, nz)  # e_t out of z_t
     P_static = scipy.linalg.solve_discrete_lyapunov((A - B @ K @ C).T, C.T @ (Q + K.T @ R @ K) @ C)
     return LQRSolution(K=K, P=P_static, A=A, B=B, u_eq=u_eq)
+
+
+class ARXEnv:
+    """A fitted ARX model as a batched environment of the target task (:class:`~maxdt_ros.core.env.BatchedEnv`):
+    what the model predicts a policy does, from the same start states and with the task's reward,
+    at no target episode. Past states before the start are the start (as :func:`_initial_cov`
+    assumes) and no input was applied before it; actions are saturated to the task's limit."""
+
+    def __init__(self, model: ARXModel, system) -> None:
+        self.system = system
+        self.model = model
+        m = model.F.shape[1]
+        goal = getattr(system, "goal", None)
+        self._goal = np.zeros(m) if goal is None else np.asarray(goal, dtype=np.float64)
+        limit = getattr(system, "action_limit", None)
+        self._limit = None if limit is None else np.asarray(limit, dtype=np.float64)
+        self._e: list[np.ndarray] = []
+        self._u: list[np.ndarray] = []
+
+    def reset(self, initial_states) -> np.ndarray:
+        s = self.system.check_states(initial_states)
+        p, d, r = self.model.order
+        e = s - self._goal
+        self._e = [e] * p  # e_t, e_{t-1}, ...
+        k = self.model.G.shape[2]
+        self._u = [np.zeros((s.shape[0], k))] * (d + r - 1)  # u_{t-1}, u_{t-2}, ...
+        return s.copy()
+
+    def step(self, actions) -> np.ndarray:
+        if not self._e:
+            raise RuntimeError("step() before reset(): call reset(initial_states) first")
+        mdl = self.model
+        p, d, r = mdl.order
+        u = np.asarray(actions, dtype=np.float64)
+        if self._limit is not None:
+            u = np.clip(u, -self._limit, self._limit)
+        us = [u] + self._u  # u_t, u_{t-1}, ...
+        de = sum(self._e[i] @ mdl.F[i].T for i in range(p)) + sum(us[d + j] @ mdl.G[j].T for j in range(r)) + mdl.b
+        e = self._e[0] + mdl.dt * de
+        self._e = [e] + self._e[:-1] if p > 1 else [e]
+        if self._u:
+            self._u = [u] + self._u[:-1]
+        return self._goal + e

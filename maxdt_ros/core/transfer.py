@@ -130,6 +130,11 @@ class TransferConfig:
     select_starts : int, optional
         The selection scores each candidate on the first ``select_starts`` line-3 starts only
         (default: all m): fewer target episodes for a coarser comparison.
+    model_check : float, optional
+        With ``init_start: arx`` and candidates: a factor ≥ 1. The ARX model's prediction of the
+        ARX LQR's cost on the selection's starts is checked against the target's; where they agree
+        within the factor (every start a success), candidates the model predicts cost more than the
+        factor above the ARX LQR are not run on the target (:class:`_ModelCheck`). None: all run.
     fit_ridge : float
         Relative ridge of ``fit`` (:func:`~maxdt_ros.core.handover.fit_policy`).
     trace_policy : {"random", "zero"}
@@ -176,6 +181,7 @@ class TransferConfig:
     fit_ridge: float = 1e-6
     trace_policy: str = "random"
     select_starts: int | None = None
+    model_check: float | None = None
 
     def __post_init__(self) -> None:
         if self.trace_policy not in ("random", "zero"):
@@ -194,6 +200,10 @@ class TransferConfig:
             self.aligner = {"name": self.aligner}
         if not isinstance(self.aligner, dict) or not isinstance(self.aligner.get("name"), str):
             raise ValueError(f"aligner: expected a name or a mapping with 'name', got {self.aligner!r}")
+        if self.model_check is not None and not (isinstance(self.model_check, (int, float, np.floating))
+                                                 and not isinstance(self.model_check, bool)
+                                                 and np.isfinite(self.model_check) and self.model_check >= 1):
+            raise ValueError(f"model_check must be a factor >= 1 or null, got {self.model_check!r}")
         if self.select_starts is not None and (not isinstance(self.select_starts, (int, np.integer))
                                                or isinstance(self.select_starts, bool) or self.select_starts < 1):
             raise ValueError(f"select_starts must be a positive integer or null, got {self.select_starts!r}")
@@ -449,16 +459,24 @@ def start_policy(name: str, cfg: TransferConfig, target_system: System, random_p
                      f"map nor a reflection gain")
 
 
-def arx_policy(target_system: System, target_traces, sigma) -> LinearGaussianPolicy:
-    """The ``arx`` start (see :func:`start_policy`); ValueError where the traces are missing or no
-    static gain stabilises the fitted model."""
+def arx_model(target_system: System, target_traces):
+    """The delay-aware ARX model of the target alignment traces that the ``arx`` start is the LQR of
+    (:func:`~maxdt_ros.core.sysid.fit_arx`, the dynamics aligner's ridge and region)."""
     from .align.dynamics import DEFAULTS
-    from .lqr import lqr_policy
-    from .sysid import arx_lqr, fit_arx
+    from .sysid import fit_arx
 
     if target_traces is None or getattr(_traces(target_traces), "actions", None) is None:
         raise ValueError("start 'arx' needs the target alignment traces with their actions")
-    model = fit_arx(_traces(target_traces), target_system, ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
+    return fit_arx(_traces(target_traces), target_system, ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
+
+
+def arx_policy(target_system: System, target_traces, sigma, model=None) -> LinearGaussianPolicy:
+    """The ``arx`` start (see :func:`start_policy`); ValueError where the traces are missing or no
+    static gain stabilises the fitted model."""
+    from .lqr import lqr_policy
+    from .sysid import arx_lqr
+
+    model = arx_model(target_system, target_traces) if model is None else model
     return lqr_policy(target_system, sigma, solution=arx_lqr(model, target_system))
 
 
@@ -520,7 +538,7 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
     ``reflected``: replaces lines 4-6 (an array, or a callable of the start states giving the
     states or (states, actions): :func:`ideal_reflection`). Returns (θ_T⁽⁰⁾, the tracking
     history (empty without tracking), the reflection or None, episodes spent {line8, select},
-    the selection {start: return, "success": {start: rate}}).
+    the selection {start: return, "success": {start: rate}, "chosen": start}).
 
     The selection ranks the candidates by success on the line-3 starts first and return second
     (:func:`~maxdt_ros.core.metrics.rank_candidates`): rates within
@@ -567,9 +585,10 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
     if usable:
         starts = tsys.check_states(start_states)[:cfg.select_starts]
         first = method if method != "none" else cfg.init_start
+        check = _ModelCheck(cfg, tsys, target_traces, starts) if first == "arx" and theta0 is not None else None
         pols, scored = {}, {}
         for name in [first] + usable:
-            if name in pols:
+            if name in pols or name in selection:
                 continue
             try:
                 pol = theta0 if name == first else start_policy(name, cfg, tsys, random_policy, **kw)
@@ -578,16 +597,68 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
             if pol is None:  # a candidate that cannot be built is not scored (and spends nothing)
                 selection[name] = None
                 continue
+            if check is not None and name != first and check.rules_out(name, pol):
+                selection[name] = None  # the validated model says it cannot beat the ARX LQR: not run
+                continue
             ro = rollout(target_env, pol, starts, None, None, bounded_reward(target_env))  # = evaluate()
             selection[name] = float(ro.returns.mean())
             scored[name] = (selection[name], float(success(tsys, ro).mean()))  # on the true states
             pols[name] = pol
+            if check is not None and name == first:
+                check.validate(pol, *scored[name])
         if not scored:
             raise ValueError(f"no candidate of line 8 could be built ({', '.join([first] + usable)})")
-        theta0 = pols[rank_candidates(scored)]
+        selection["chosen"] = rank_candidates(scored)
+        theta0 = pols[selection["chosen"]]
         selection["success"] = {k: v[1] for k, v in scored.items()}
+        if check is not None and check.record:
+            selection["model_check"] = check.record
         episodes["select"] = len(scored) * len(starts)
     return theta0, hist, ref_states, episodes, selection
+
+
+class _ModelCheck:
+    """``model_check``: the ARX model, once its prediction of the ARX LQR's cost on the selection's
+    starts agrees with the target's (within the factor ``cfg.model_check``, with every start a
+    success), rules out the candidates it predicts cost more than that factor above the ARX LQR's,
+    so they spend no target episode (and no fall). Where it does not agree (a model the traces
+    got wrong: the quadrotor's from short traces) every candidate is run on the target."""
+
+    def __init__(self, cfg: TransferConfig, tsys: System, target_traces, starts: np.ndarray) -> None:
+        self.factor = cfg.model_check
+        self.record: dict = {}
+        self.valid = False
+        if self.factor is None:
+            return
+        from .sysid import ARXEnv
+
+        self.env = ARXEnv(arx_model(tsys, target_traces), tsys)
+        self.starts = starts
+        self.reward = bounded_reward(self.env)
+
+    def predict(self, pol: LinearGaussianPolicy) -> float:
+        with np.errstate(over="ignore", invalid="ignore"):
+            j = float(rollout(self.env, pol, self.starts, None, None, self.reward).returns.mean())
+        return j if np.isfinite(j) else -np.inf
+
+    def validate(self, pol: LinearGaussianPolicy, measured: float, succ: float) -> None:
+        if self.factor is None:
+            return
+        self.predicted = self.predict(pol)
+        ratio = measured / self.predicted if self.predicted < 0 else np.inf  # returns are negative costs
+        self.valid = bool(succ >= 1.0 and 1.0 / self.factor <= ratio <= self.factor)
+        self.record = {"factor": self.factor, "predicted": {"arx": self.predicted}, "measured_over_predicted": ratio,
+                       "valid": self.valid, "ruled_out": []}
+
+    def rules_out(self, name: str, pol: LinearGaussianPolicy) -> bool:
+        if self.factor is None or not self.valid:
+            return False
+        j = self.predict(pol)
+        self.record["predicted"][name] = j
+        out = not (j >= self.predicted * self.factor)  # cost above factor × the ARX LQR's (NaN/inf too)
+        if out:
+            self.record["ruled_out"].append(name)
+        return out
 
 
 def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: LinearGaussianPolicy,

@@ -55,10 +55,11 @@ DEFAULT_ROW = "transfer"
 PAPER_ROW = "paper"
 #: line 8 of the default row, unless a scenario's ``default:`` says otherwise: the LQR of a delay-aware
 #: ARX model of the n_T traces (the ``model_arx`` row's first policy), π*_S as it is (equal dims) and
-#: the mapped π*_S, compared on the first 5 line-3 starts (chosen on dev seeds 1000-1007 and the dev
-#: variants: benchmarks/bench_default_row.py, docs/results.md "The default transfer")
+#: the mapped π*_S, compared on the first 5 line-3 starts; where the ARX model predicts its LQR's cost
+#: there within 1.5x, the candidates it predicts cost 1.5x more are not run (chosen on dev seeds
+#: 1000-1007 and the dev variants: benchmarks/bench_default_first.py, docs/results.md "The default transfer")
 DEFAULT_LINE8 = {"init_start": "arx", "init_method": "none", "candidates": ["source", "mapped"], "trace_policy": "zero",
-                 "select_starts": 5}
+                 "select_starts": 5, "model_check": 1.5}
 #: zero-shot hand-over (the mapped rows): π*_S through χ_S and the action map, no line-8 PG
 MAPPED_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": [], "trace_policy": "zero"}
 #: every row of a table, in order, for a scenario whose only aligner is the default ``uma``
