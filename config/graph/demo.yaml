@@ -23,7 +23,10 @@ nodes:
   baseline_sim: {namespace: /baseline_sim}
   control_sim: {namespace: /control_sim}
   alignment: {namespace: /alignment}
-  source_learner: {namespace: /source}
+  # π*_S from the in-process suite's cache ($MAXDT_CACHE or ~/.cache/maxdt_ros/source_policies, the
+  # suite's key) when it is there; otherwise trained through source_sim and written there (results.json:
+  # source_policy.from = cache | trained)
+  source_learner: {namespace: /source, parameters: {source_policy_cache: true}}
   target_learner: {namespace: /target}
   baseline_learner: {namespace: /baseline}
   control_learner: {namespace: /control}

@@ -4,7 +4,10 @@ Roles (parameter ``role``):
 
 ``source``
     Gets π*_S the way the scenario says (``source_policy.method``: ``pg`` trains it by policy
-    gradient *through the source simulator*, ``lqr`` computes it), publishes it on ``policy``
+    gradient *through the source simulator*, ``lqr`` computes it; ``source_policy_cache: true``
+    takes a ``pg`` π*_S from the in-process suite's cache, same key, and writes it there after
+    training where it was not; the results file says which in ``source_policy.from``: ``cache``,
+    ``trained`` or ``lqr``), publishes it on ``policy``
     (latched), samples the n_S optimal source traces (stream ``source_traces``) and publishes them
     on ``trajectories``.
 ``target``

@@ -26,6 +26,9 @@ PARAMETERS = [
     Param("source_simulator", "/source_sim", "str", "target role: namespace of the source simulator (lines 4-6)"),
     Param("mapping_topic", "/alignment/chi_s", "str", "target role: InterStateMapping topic (latched)"),
     Param("source_policy_topic", "/source/policy", "str", "target role: PolicyParameters topic of pi*_S"),
+    Param("source_policy_cache", False, "bool", "source role: take pi*_S from the in-process suite's cache "
+          "(experiments.suite.source_policy: $MAXDT_CACHE or ~/.cache/maxdt_ros/source_policies, the same key) "
+          "when it is there, without training; when not, train through the simulator and write it there"),
     Param("baseline_init", "random", "str", "baseline role: initial policy", one_of("random", "zero")),
     Param("row", "", "str", "target role: the row of the suite's table to run (maxdt_ros/ros/rows.py: transfer, "
           "source_as_is, control, oracle, paper, mapped_<aligner|oracle>, <aligner>); empty: the scenario's "

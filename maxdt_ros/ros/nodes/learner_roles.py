@@ -9,6 +9,12 @@ See the node module's docstring for what each role publishes.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+
 import numpy as np
 from maxdt_interfaces.msg import InterStateMapping as MappingMsg, PolicyParameters
 
@@ -21,7 +27,34 @@ from .. import qos
 from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg
 from ..waitset import ManualCallbackGroup
 
-__all__ = ["Role", "SourceRole", "TargetRole", "BaselineRole", "ROLES", "pg_dict"]
+__all__ = ["Role", "SourceRole", "TargetRole", "BaselineRole", "ROLES", "pg_dict", "source_policy_cache_file"]
+
+
+def source_policy_cache_file(sc) -> Path:
+    """The file in which the in-process suite caches the scenario's π*_S.
+
+    The directory and the key are :func:`maxdt_ros.experiments.suite.source_policy`'s (a hash of
+    the source task and the ``source_policy`` settings), so a policy this learner writes there is
+    the one the suite loads for the scenario, and the other way round.
+
+    Parameters
+    ----------
+    sc : Scenario
+        The scenario (its ``source`` task and ``source_policy`` settings).
+
+    Returns
+    -------
+    Path
+        ``<cache>/source_policies/<system>-<key>.npz`` (it may not exist).
+    """
+    from ...core.systems.conditions import CONDITION_KEYS
+    from ...experiments.suite import _cache_dir
+
+    task = {k: v for k, v in asdict(sc.source).items()
+            if not (k in ("observe",) + CONDITION_KEYS and v is None)}
+    spec = {"task": task, "policy": asdict(sc.source_policy), "version": 1}
+    key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+    return _cache_dir() / f"{sc.source.build().name}-{key}.npz"
 
 
 def pg_dict(res) -> dict:
@@ -68,8 +101,9 @@ class Role:
 
 
 class SourceRole(Role):
-    """π*_S the way the scenario says (trained through the source simulator, or LQR), published
-    latched as role ``source_optimal``; then the n_S optimal source traces on ``trajectories``."""
+    """π*_S the way the scenario says (trained through the source simulator, or LQR; with
+    ``source_policy_cache``, from the suite's cache where it is there), published latched as role
+    ``source_optimal``; then the n_S optimal source traces on ``trajectories``."""
 
     name = "source"
 
@@ -83,7 +117,12 @@ class SourceRole(Role):
             self.results["source_policy"] = done
             self.log.info("resume: pi*_S from the checkpoint")
         else:
-            pol = self._train(env, system)
+            use_cache = self.p["source_policy_cache"] and sp.method != "lqr"
+            pol = self._from_cache(system) if use_cache else None
+            if pol is None:
+                pol = self._train(env, system)
+                if use_cache:
+                    self._write_cache(pol)
         # role "source_optimal" marks the final π*_S (the per-iteration ones have role "source")
         iterations = len(self.results["source_policy"].get("stages", [])) * sp.pg.iterations
         node._policy_pub.publish(policy_to_msg(pol, system=system.name, role="source_optimal",
@@ -94,6 +133,54 @@ class SourceRole(Role):
         node._publish_traces(src, system, "source", "source_optimal")
         self.results["traces"] = {"n": src.n, "horizon": src.horizon, "states_sum": float(src.states.sum())}
         node._complete("traces", self.results["traces"])
+
+    def _from_cache(self, system) -> LinearGaussianPolicy | None:
+        """π*_S from the suite's cache (``source_policy_cache``), or None where there is none that
+        fits (the learner then trains it). No source rollout: the return is evaluated in-process,
+        as the suite reports it."""
+        sc, sp = self.sc, self.sc.source_policy
+        path = source_policy_cache_file(sc)
+        if not path.is_file():
+            self.log.info(f"pi*_S: not in the cache ({path}): training it through the source simulator")
+            return None
+        try:
+            with np.load(path) as z:
+                theta = np.array(z["theta"], dtype=np.float64)
+            want = LinearGaussianPolicy.zeros(system.state_dim, system.action_dim, sp.sigma).theta.shape
+            if theta.shape != want or not np.all(np.isfinite(theta)):
+                raise ValueError(f"theta {theta.shape}, expected finite {want}")
+        except Exception as exc:  # noqa: BLE001 - a broken cache file costs a training, never the run
+            self.log.warning(f"pi*_S: the cache file {path} is unusable ({exc}): training it again")
+            return None
+        pol = LinearGaussianPolicy(theta, sp.sigma)
+        rec = {"method": sp.method, "theta": pol.theta.tolist(), "sigma": pol.sigma.tolist(),
+               "features": pol.features, "stages": [], "from": "cache", "cache_file": str(path)}
+        if self.p["evaluate"]:
+            from ...core.env import InProcessEnv
+
+            rec["return"] = evaluate(InProcessEnv(system), pol, system.sample_start(
+                np.random.default_rng(sc.evaluation.seed + 1), sc.evaluation.starts))
+        self.results["source_policy"] = rec
+        self.node._complete("source_policy", rec)
+        self.log.info(f"pi*_S from the cache {path} (no source training)")
+        return pol
+
+    def _write_cache(self, pol: LinearGaussianPolicy) -> None:
+        """The trained π*_S into the suite's cache, atomically (a failure is logged, not fatal)."""
+        path = source_policy_cache_file(self.sc)
+        rec = self.results["source_policy"]
+        rec["cache_file"] = str(path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+            np.savez(tmp, theta=pol.theta)
+            os.replace(tmp, path)
+            rec["cache_written"] = True
+            self.log.info(f"pi*_S written to the cache {path}")
+        except OSError as exc:
+            rec["cache_written"] = False
+            self.log.warning(f"pi*_S: could not write the cache file {path}: {exc}")
+        self.node._complete("source_policy", rec)
 
     def _train(self, env, system) -> LinearGaussianPolicy:
         """train_source_policy, every stage's PG state and the generator checkpointed per iteration."""
@@ -128,7 +215,8 @@ class SourceRole(Role):
         pol, results = train_source_policy(env, sp, callback=on_iteration, rng=rng, resume=resume)
         self.results["source_policy"] = {"method": sp.method, "theta": pol.theta.tolist(),
                                          "sigma": pol.sigma.tolist(), "features": pol.features,
-                                         "stages": [pg_dict(r) for r in results]}
+                                         "stages": [pg_dict(r) for r in results],
+                                         "from": "lqr" if sp.method == "lqr" else "trained"}
         if self.p["evaluate"]:  # as the suite reports it: on the evaluation seed + 1
             self.results["source_policy"]["return"] = evaluate(env, pol, system.sample_start(
                 np.random.default_rng(sc.evaluation.seed + 1), sc.evaluation.starts))

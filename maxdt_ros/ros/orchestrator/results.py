@@ -44,8 +44,15 @@ class RunResults:
                    "rejected_progress": getattr(self, "rejected_progress", 0),
                    "recoveries": recoveries, "resumes": resumes, "graph_nodes": sorted(self.graph_nodes),
                    "bag": str(self.record_dir.relative_to(self.dir)) if self.record_dir else None,
+                   "source_policy": self._source_policy_origin(learners),
                    "progress": self.progress, "learners": learners}
         self._write_json("results.json", results)
+        origin = results["source_policy"]
+        if origin.get("from"):
+            self.log("pi*_S: " + {"cache": f"from the cache {origin.get('cache_file')} (no source training)",
+                                  "lqr": "LQR (no source training)"}.get(
+                origin["from"], "trained through the source simulator" + (
+                    f", written to the cache {origin['cache_file']}" if origin.get("cache_written") else "")))
         if curves:
             self._write_curves(curves, j_star)
         if summary:
@@ -57,6 +64,16 @@ class RunResults:
                          + (f", success {r['success'][0]:.2f}" if r.get("success") else "")
                          + f"; 2 J* {'after ' + format(r['episodes_to_2x'], '.0f') if r['reached_2x'] else 'not reached in ' + format(r['budget_episodes'], 'd')}"
                          + " target episodes")
+
+    @staticmethod
+    def _source_policy_origin(learners: dict) -> dict:
+        """Where the run's π*_S came from (the source learner's ``source_policy``): ``from``
+        (``cache``, ``trained``, ``lqr``), the cache file and whether it was written; {} if unknown."""
+        L = learners.get("source")
+        sp = L.get("source_policy") if isinstance(L, dict) else None
+        if not isinstance(sp, dict):
+            return {}
+        return {k: sp[k] for k in ("method", "from", "cache_file", "cache_written", "return") if k in sp}
 
     def _read_learners(self) -> dict:
         """Each learner's results file (learners/<role>.json), as far as there is one."""
