@@ -18,13 +18,20 @@ False alarms (``--soak SECONDS``): instead, the robot publishes at ``--rate`` fo
 absolute schedule, never waiting on the controller) while the controller runs its automatic
 watchdog (or ``--watchdog-timeout``); the JSON then holds the controller's ``stale`` count (each a
 false alarm: the robot never stopped), its final ``watchdog_timeout`` and the robot's own
-publication gaps (median, p99.9, max). ``--hogs N`` runs N busy-loop processes (at the bench's niceness)
-beside it for the load.
+publication gaps (median, p99.9, max); its latency is the same measure, the robot waiting for
+commands between its scheduled states.
 
-The last line is one JSON object: ``{"latency_p50_ms", "latency_p99_ms", "watchdog_periods_max", ...}``.
+``--load N`` (old name ``--hogs N``) runs N busy-loop processes (at the bench's niceness) beside it
+for the load; the bench starts them and always stops them (also on an error, SIGINT or SIGTERM;
+with ``PR_SET_PDEATHSIG`` they go if the bench is killed). ``--domain D`` runs on ROS_DOMAIN_ID D
+(default: a free domain the bench claims).
 
-    python benchmarks/bench_controller.py [--seconds 10] [--rate 100] [--stalls 5]
-    python benchmarks/bench_controller.py --soak 300 --rate 100 --hogs 4
+The last line is one JSON object, in every mode: ``{"latency_p50_ms", "latency_p99_ms",
+"latency_p999_ms", "controller_take_to_publish_p50_ms", "controller_take_to_publish_p99_ms",
+"load", "domain_id", "loadavg_1min", ...}`` (plus ``watchdog_periods_max`` ... or the soak's counts).
+
+    python benchmarks/bench_controller.py [--seconds 10] [--rate 100] [--stalls 5] [--load N] [--domain D]
+    python benchmarks/bench_controller.py --soak 300 --rate 100 --load 4
 """
 
 from __future__ import annotations
@@ -32,6 +39,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import sys
 import tempfile
 import time
@@ -52,6 +61,31 @@ def _policy_file(folder: Path) -> Path:
                        state_names=system.state_names, action_limit=system.action_limit)
 
 
+def _die_with_parent(parent: int) -> None:  # pragma: no cover - in the child
+    """preexec: SIGKILL when the bench goes (PR_SET_PDEATHSIG), so no busy loop outlives it."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except Exception:  # noqa: BLE001 - best effort, Linux only
+        return
+    if os.getppid() != parent:  # the bench died between the fork and the prctl
+        os._exit(1)
+
+
+def _percentiles(ms) -> dict:
+    """p50, p99, p99.9 and max of latencies in ms (None where there are none)."""
+    a = np.asarray(ms, dtype=float)
+    if not a.size:
+        return {"latency_p50_ms": None, "latency_p99_ms": None, "latency_p999_ms": None, "latency_max_ms": None}
+    return {"latency_p50_ms": float(np.percentile(a, 50)), "latency_p99_ms": float(np.percentile(a, 99)),
+            "latency_p999_ms": float(np.percentile(a, 99.9)), "latency_max_ms": float(a.max())}
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.3f}"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds of states at --rate for the latency")
@@ -62,8 +96,16 @@ def main(argv=None) -> int:
                     "percentile, at most 1 s)")
     ap.add_argument("--soak", type=float, default=0.0, help="seconds of states at --rate, counting the "
                     "controller's watchdog alarms (false alarms: the robot never stops)")
-    ap.add_argument("--hogs", type=int, default=0, help="busy-loop processes beside it (at this process's niceness)")
+    ap.add_argument("--load", "--hogs", dest="load", type=int, default=0, metavar="N",
+                    help="N busy-loop processes beside it (at this process's niceness), started and always stopped "
+                    "by the bench (--hogs: the old name)")
+    ap.add_argument("--domain", type=int, default=None, metavar="D",
+                    help="the ROS_DOMAIN_ID to use (0-232; default: claim a free one)")
     args = ap.parse_args(argv)
+    if args.load < 0:
+        ap.error(f"--load: must be >= 0, got {args.load}")
+    if args.domain is not None and not 0 <= args.domain <= 232:
+        ap.error(f"--domain: a ROS_DOMAIN_ID is in 0-232 (0-101 on Linux is safe), got {args.domain}")
 
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
@@ -71,10 +113,10 @@ def main(argv=None) -> int:
     from std_msgs.msg import Float64MultiArray, String
 
     from maxdt_ros.ros import qos
-    from maxdt_ros.ros.process import NodeProcess, claim_domain, node_command, node_env
+    from maxdt_ros.ros.process import DomainClaim, NodeProcess, claim_domain, node_command, node_env
     from maxdt_ros.ros.waitset import ManualCallbackGroup, Waiter
 
-    claim = claim_domain()
+    claim = claim_domain() if args.domain is None else DomainClaim(args.domain, None)
     tmp = Path(tempfile.mkdtemp(prefix="bench_controller_"))
     env = node_env(claim.id, discovery_range="LOCALHOST")
     ctx = rclpy.Context()
@@ -114,18 +156,25 @@ def main(argv=None) -> int:
         """The controller's own take -> publish percentiles (its ~/status), once it has counted
         ``n_commands``: the share of the round trip that is the node's, not the middleware's."""
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
+        last: dict = {}
+        while time.monotonic() < deadline and last.get("commands", 0) < n_commands:
             status_waiter.wait(0.2)
             while (taken := status_sub.handle.take_message(String, False)) is not None:
-                st = json.loads(taken[0].data)
-                if st.get("commands", 0) >= n_commands:
-                    return {"controller_take_to_publish_p50_ms": st.get("latency_p50_ms"),
-                            "controller_take_to_publish_p99_ms": st.get("latency_p99_ms")}
-        return {"controller_take_to_publish_p50_ms": None, "controller_take_to_publish_p99_ms": None}
+                last = json.loads(taken[0].data)
+        # the last status seen (it has fewer commands only if the controller stopped reporting)
+        return {"controller_take_to_publish_p50_ms": last.get("latency_p50_ms"),
+                "controller_take_to_publish_p99_ms": last.get("latency_p99_ms"),
+                "controller_commands": last.get("commands")}
 
     import subprocess
 
-    hogs = [subprocess.Popen([sys.executable, "-c", "while 1: pass"]) for _ in range(args.hogs)]  # at this niceness
+    hogs: list = []
+
+    def _stop(signum, _frame):
+        raise SystemExit(128 + signum)  # the finally below stops the load and the controller
+
+    prev_term = signal.signal(signal.SIGTERM, _stop)
+    load0 = os.getloadavg()[0]
 
     def last_status(timeout: float = 10.0) -> dict:
         deadline, st = time.monotonic() + timeout, None
@@ -136,6 +185,10 @@ def main(argv=None) -> int:
         return st or {}
 
     try:
+        me = os.getpid()
+        for _ in range(args.load):  # at this niceness; SIGKILLed with the bench if it is killed
+            hogs.append(subprocess.Popen([sys.executable, "-c", "while 1: pass"],
+                                         preexec_fn=lambda: _die_with_parent(me)))
         deadline = time.monotonic() + 60.0
         i = 0
         while not take_all():  # until the controller answers (discovery)
@@ -145,18 +198,25 @@ def main(argv=None) -> int:
             i += 1
             waiter.wait(0.05)
         if args.soak > 0:
-            gaps, t_prev = [], None
+            gaps, t_prev, soak_lat = [], None, []
             n = int(args.soak * args.rate)
             next_t = time.perf_counter()
             t_report = time.monotonic() + 30.0
+            answered = True
             for j in range(n):
                 next_t += period
-                time.sleep(max(next_t - time.perf_counter(), 0.0))
+                # until the next state is due: the commands, the first answering the last state
+                while (left := next_t - time.perf_counter()) > 0:
+                    waiter.wait(left)
+                    for t_cmd, _, _ in take_all():
+                        if not answered:
+                            soak_lat.append(t_cmd - t_prev)
+                            answered = True
                 t = send(j)
+                answered = False
                 if t_prev is not None:
                     gaps.append(t - t_prev)
                 t_prev = t
-                take_all()
                 if time.monotonic() > t_report:
                     t_report += 30.0
                     print(f"soak: {j + 1} of {n} states", file=sys.stderr, flush=True)
@@ -168,14 +228,22 @@ def main(argv=None) -> int:
             while time.monotonic() < end and st.get("states", 0) < n * 0.9:
                 st = last_status(2.0) or st
             g = np.asarray(gaps) * 1e3
-            out = {"rate_hz": args.rate, "soak_s": args.soak, "hogs": args.hogs,
+            lat_p = _percentiles(np.asarray(soak_lat) * 1e3)
+            out = {"rate_hz": args.rate, "soak_s": args.soak, "hogs": args.load, "load": args.load,
+                   "domain_id": claim.id, "loadavg_1min": [load0, os.getloadavg()[0]], "answered": len(soak_lat),
+                   **lat_p, "controller_take_to_publish_p50_ms": st.get("latency_p50_ms"),
+                   "controller_take_to_publish_p99_ms": st.get("latency_p99_ms"),
                    "watchdog_timeout": args.watchdog_timeout or "auto", "states_sent": n,
                    "controller_states": st.get("states"), "commands": st.get("commands"),
                    "false_alarms": st.get("stale"), "final_watchdog_timeout_s": st.get("watchdog_timeout"),
                    "robot_gap_median_ms": float(np.median(g)), "robot_gap_p999_ms": float(np.percentile(g, 99.9)),
                    "robot_gap_max_ms": float(g.max()), "robot_gaps_over_50ms": int((g > 50).sum())}
-            print(f"soak {args.soak:g} s at {args.rate:g} Hz with {args.hogs} hogs: {out['false_alarms']} watchdog "
+            print(f"soak {args.soak:g} s at {args.rate:g} Hz with {args.load} hogs: {out['false_alarms']} watchdog "
                   f"alarms (timeout {out['final_watchdog_timeout_s']}); robot gaps max {out['robot_gap_max_ms']:.1f} ms")
+            print(f"latency state -> command: p50 {_fmt(out['latency_p50_ms'])} ms, p99 {_fmt(out['latency_p99_ms'])} "
+                  f"ms, p99.9 {_fmt(out['latency_p999_ms'])} ms; the controller's own take -> publish p50 "
+                  f"{_fmt(out['controller_take_to_publish_p50_ms'])} ms, p99 "
+                  f"{_fmt(out['controller_take_to_publish_p99_ms'])} ms")
             print(json.dumps(out))
             return 0
         lat, arrival = [], []
@@ -193,7 +261,7 @@ def main(argv=None) -> int:
                     arrival.append((got[0][2] - sent_wall_ns["last"]) * 1e-9)
             next_t += period
             time.sleep(max(next_t - time.perf_counter(), 0.0))
-        own = controller_latency(n)
+        own = controller_latency(len(lat))  # at least the answers this process took
         stalls = []
         for _ in range(args.stalls):
             t_last = None
@@ -213,23 +281,30 @@ def main(argv=None) -> int:
                         break
             stalls.append(float("inf") if t_zero is None else (t_zero - t_last) / period)
         lat_ms = np.asarray(lat) * 1e3
-        out = {"rate_hz": args.rate, "watchdog_timeout": args.watchdog_timeout or "auto", "states": n, "answered": len(lat), "latency_p50_ms": float(np.percentile(lat_ms, 50)),
-               "latency_p99_ms": float(np.percentile(lat_ms, 99)), "latency_max_ms": float(lat_ms.max()),
+        out = {"rate_hz": args.rate, "watchdog_timeout": args.watchdog_timeout or "auto", "states": n,
+               "answered": len(lat), **_percentiles(lat_ms), "load": args.load, "domain_id": claim.id,
+               "loadavg_1min": [load0, os.getloadavg()[0]],
                "watchdog_periods": [round(x, 3) for x in stalls], "watchdog_periods_max": float(max(stalls)),
                "watchdog_within_2_periods": bool(max(stalls) <= 2.0), **own}
         if arrival:  # without this process's own wake-up: the command's arrival in its middleware
             arr_ms = np.asarray(arrival) * 1e3
             out.update(arrival_latency_p50_ms=float(np.percentile(arr_ms, 50)),
                        arrival_latency_p99_ms=float(np.percentile(arr_ms, 99)))
-        print(f"latency state -> command at {args.rate:g} Hz: p50 {out['latency_p50_ms']:.3f} ms, p99 "
-              f"{out['latency_p99_ms']:.3f} ms ({len(lat)} of {n} answered within a period); watchdog: zero "
+        print(f"latency state -> command at {args.rate:g} Hz with {args.load} busy processes: p50 "
+              f"{_fmt(out['latency_p50_ms'])} ms, p99 {_fmt(out['latency_p99_ms'])} ms, p99.9 "
+              f"{_fmt(out['latency_p999_ms'])} ms ({len(lat)} of {n} answered within a period); the controller's own "
+              f"take -> publish p50 {_fmt(out['controller_take_to_publish_p50_ms'])} ms, p99 "
+              f"{_fmt(out['controller_take_to_publish_p99_ms'])} ms; watchdog: zero "
               f"command {', '.join(f'{x:.2f}' for x in stalls)} state periods after the last state")
         print(json.dumps(out))
         return 0
     finally:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the clean-up short
         for h in hogs:
             h.kill()
+        for h in hogs:
             h.wait()
+        signal.signal(signal.SIGTERM, prev_term)
         ctl.stop()
         waiter.destroy()
         status_waiter.destroy()
