@@ -100,3 +100,43 @@ def test_a_bad_source_policy_cache_value_is_refused_by_name(graph):
     assert p.proc.wait(timeout=60) == 2, p.log_text()
     text = p.log_text()
     assert "parameter 'source_policy_cache'" in text and "true or false" in text, text
+
+
+class _Log:
+    def __init__(self) -> None:
+        self.lines: list = []
+
+    def info(self, text, **_) -> None:
+        self.lines.append(("info", text))
+
+    def warning(self, text, **_) -> None:
+        self.lines.append(("warning", text))
+
+
+def test_the_source_role_reads_the_suites_file_and_retrains_on_a_broken_one(tmp_path, monkeypatch):
+    """The source role's cache read, in-process (a stand-in node): none, unreadable, the wrong shape
+    -> None (the learner trains); the suite's file -> the suite's π*_S and its return."""
+    from types import SimpleNamespace
+
+    from maxdt_ros.ros.nodes.learner_roles import SourceRole
+
+    monkeypatch.setenv("MAXDT_CACHE", str(tmp_path))
+    _, sc, _ = load_graph_experiment("tiny")
+    log, completed = _Log(), {}
+    node = SimpleNamespace(sc=sc, cfg=None, p={"evaluate": True}, results={}, get_logger=lambda: log,
+                           _complete=completed.__setitem__)
+    role, system = SourceRole(node), sc.source.build()
+    path = source_policy_cache_file(sc)
+    assert role._from_cache(system) is None and "not in the cache" in log.lines[-1][1]
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"not an npz")
+    assert role._from_cache(system) is None and log.lines[-1][0] == "warning"
+    np.savez(path, theta=np.zeros((2, 1)))
+    assert role._from_cache(system) is None and "expected finite" in log.lines[-1][1]
+    path.unlink()
+    pi_s, info = suite.source_policy(sc, cache=True, log=lambda *a: None)  # writes the file
+    pol = role._from_cache(system)
+    assert np.array_equal(pol.theta, pi_s.theta) and np.array_equal(pol.sigma, pi_s.sigma)
+    rec = node.results["source_policy"]
+    assert rec["from"] == "cache" and rec["cache_file"] == str(path) and rec["stages"] == []
+    assert rec["return"] == info["return"] and completed["source_policy"] is rec
