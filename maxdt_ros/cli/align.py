@@ -42,10 +42,8 @@ def _transfer_config(args):
     if args.center is not None:
         data["center"] = args.center
         uma_flags.append("--center" if args.center else "--no-center")
-    if not args.config and not args.aligner:
-        data["aligner"] = {"name": DEFAULT_ALIGNER}  # a file without transfer.aligner means what it means in the suite
     if args.aligner or args.aligner_params:
-        spec = data.get("aligner") or {"name": DEFAULT_ALIGNER if not args.config else TransferConfig().aligner["name"]}
+        spec = data.get("aligner") or {"name": DEFAULT_ALIGNER}  # = TransferConfig's, the suite's, the node's
         spec = {"name": spec} if isinstance(spec, str) else dict(spec)
         if args.aligner and args.aligner != spec.get("name"):
             spec = {"name": args.aligner}  # another aligner: the file's parameters were for its own

@@ -24,7 +24,7 @@ from .pg import PGConfig, PGResult, Rollouts, bounded_reward, evaluate, policy_g
 from .metrics import rank_candidates, success
 from .policy import LinearGaussianPolicy
 from .systems import System
-from .align import AlignContext, Traces, align as align_traces
+from .align import DEFAULT_ALIGNER, AlignContext, Traces, align as align_traces
 from .handover import action_map, fit_policy, mapped_policy, model_actions, reflection_gain
 
 __all__ = [
@@ -99,6 +99,10 @@ class TransferConfig:
         task horizons. Short random target traces stay near the start region.
     stride : int
         Keep every ``stride``-th state of each trace as an alignment point (1: all of them).
+    aligner : dict
+        The aligner of lines 1-2 (:mod:`maxdt_ros.core.align`): ``{"name": ..., **params}`` (a bare
+        name is accepted); default :data:`~maxdt_ros.core.align.DEFAULT_ALIGNER` (``dynamics``), the
+        package's one default. ``uma`` (the paper's) takes k, mu, d, ... from the fields above.
     m : int
         Initial target states (line 3).
     init_repeats : int
@@ -169,7 +173,7 @@ class TransferConfig:
     sigma: float = 1.0
     init_sigma: float | None = None
     random_scale: float = 1.0
-    aligner: dict = field(default_factory=lambda: {"name": "uma"})
+    aligner: dict = field(default_factory=lambda: {"name": DEFAULT_ALIGNER})
     init_start: str = "random"
     init_method: str = "track"
     candidates: tuple[str, ...] = ()
@@ -280,7 +284,7 @@ def aligner_spec(cfg: TransferConfig) -> tuple[str, dict]:
 
 def learn_mapping(source, target, cfg: TransferConfig, source_system: System, target_system: System,
                   source_policy: LinearGaussianPolicy | None = None) -> InterStateMapping:
-    """Lines 1-2: the configured aligner (default: the paper's UMA) on the traces gives χ_S and χ_S⁺.
+    """Lines 1-2: the configured aligner (default: ``dynamics``; the paper's UMA by name) on the traces gives χ_S and χ_S⁺.
 
     ``source`` / ``target``: :class:`~maxdt_ros.core.align.Traces`, :class:`Rollouts` or state
     arrays (n, H+1, m) (then aligners that need actions cannot run).

@@ -137,8 +137,10 @@ class AlignContext:
     extra: dict = field(default_factory=dict)
 
 
-#: the aligner used where nothing names one (the scenarios' transfer.aligner, ``maxdt align``): fits each
-#: domain's dynamics from (s, a, s′); the paper's ``uma`` is the row ``paper`` / ``--aligner uma``
+#: the one aligner used wherever nothing names one: the scenarios' transfer.aligner,
+#: ``TransferConfig.aligner``, ``maxdt align`` and the alignment node's ``aligner`` parameter. It fits
+#: each domain's dynamics from (s, a, s′); the paper's ``uma`` stays available by name
+#: (``aligner: uma``, ``--aligner uma``, ``-p aligner:=uma``) and as the row ``paper``
 DEFAULT_ALIGNER = "dynamics"
 
 AlignerFn = Callable[[Traces, Traces, dict, AlignContext], InterStateMapping]

@@ -15,8 +15,9 @@ reads the first n traces at start-up, does not subscribe to the topic, and align
 other domain (a bag too, or live) holds enough. A missing, corrupt or unsuitable bag stops the node
 at start-up with an error naming the file (exit code 2).
 
-**Aligner**: ``aligner`` names one of :func:`maxdt_ros.core.align.aligner_names` (``uma``, the
-paper's, by default; ``dynamics``, ``gw``, ``anchored``) and ``aligner_params`` its parameters as
+**Aligner**: ``aligner`` names one of :func:`maxdt_ros.core.align.aligner_names` (``dynamics`` by
+default, :data:`~maxdt_ros.core.align.DEFAULT_ALIGNER`, as everywhere in the package; ``uma``, the
+paper's; ``gw``, ``anchored``) and ``aligner_params`` its parameters as
 a JSON or YAML mapping string (``-p 'aligner_params:="{mode: feasible}"'``: -p reads its value as
 YAML, so the inner quotes make it a string); for ``uma`` the k, mu, d, ... parameters
 below apply as well. The traces' actions reach the aligner (``dynamics`` needs them).

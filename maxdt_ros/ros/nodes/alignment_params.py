@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from ...core.align import DEFAULT_ALIGNER
 from ..params import Param, nonnegative, one_of, positive
 
 NODE_NAME = "alignment"
@@ -36,7 +37,8 @@ PARAMETERS = [
     Param("center", False, "bool", "centre each domain's points first (affine chi_S)"),
     Param("stride", 1, "int", "keep every stride-th state of each trace", lambda v: None if v >= 1
           else "must be >= 1"),
-    Param("aligner", "uma", "str", "aligner of core.align (uma, dynamics, gw, anchored)"),
+    Param("aligner", DEFAULT_ALIGNER, "str", "aligner of core.align (dynamics, uma: the paper's, gw, anchored); the "
+          "default is the package's one default, core.align.DEFAULT_ALIGNER"),
     Param("aligner_params", "", "str", "the aligner's parameters as a JSON/YAML mapping string, e.g. -p "
           "'aligner_params:=\"{mode: feasible}\"' (the inner quotes make it a string); empty: defaults"),
     Param("mapping_file", "", "str", "publish this InterStateMapping .npz instead of aligning"),
