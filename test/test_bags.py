@@ -211,7 +211,7 @@ def test_align_from_bags_equals_learn_mapping_on_the_same_arrays(tmp_path, capsy
     printed = capsys.readouterr().out.strip().splitlines()
     assert rc == 0
     got = InterStateMapping.load(out)
-    cfg = TransferConfig(k=3, mu=0.5)
+    cfg = TransferConfig(k=3, mu=0.5, aligner="uma")
     ref = learn_mapping(np.concatenate([b["states"] for b in src]), np.concatenate([b["states"] for b in tgt]), cfg,
                         make_system("cart_pole"), make_system("three_link_cart_pole"))
     for name in ("chi_s", "chi_s_pinv", "alpha_s", "alpha_t"):
@@ -250,7 +250,7 @@ def test_align_one_bag_split_by_role_and_first_n_traces(tmp_path, capsys):
                "--aligner", "uma", "--out", str(tmp_path / "m.npz")])
     assert rc == 0, capsys.readouterr().err
     ref = learn_mapping(np.concatenate([src[0]["states"], src[1]["states"]]),
-                        np.concatenate([tgt[0]["states"], tgt[1]["states"]])[:6], TransferConfig(),
+                        np.concatenate([tgt[0]["states"], tgt[1]["states"]])[:6], TransferConfig(aligner="uma"),
                         make_system("cart_pole"), make_system("cart_pole"))
     np.testing.assert_array_equal(InterStateMapping.load(tmp_path / "m.npz").chi_s, ref.chi_s)
     # without a role the bag's two roles mix (same system, same shapes): allowed, and named so
@@ -293,7 +293,7 @@ def test_align_takes_settings_from_an_experiment_file(tmp_path, capsys):
     src = _batches("cart_pole", 1, 4, 10, 7, domain="source", role="s")
     bags.write_traces(tmp_path / "b", src)
     cfg_file = tmp_path / "exp.yaml"
-    cfg_file.write_text("transfer:\n  k: 2\n  mu: 2.0\n  n_source: 3\n")
+    cfg_file.write_text("transfer:\n  aligner: uma\n  k: 2\n  mu: 2.0\n  n_source: 3\n")
     assert main(["align", "--source-bag", str(tmp_path / "b"), "--target-bag", str(tmp_path / "b"),
                  "--config", str(cfg_file), "--mu", "3", "--out", str(tmp_path / "m.npz")]) == 0
     line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -147,7 +147,7 @@ def test_policy_gradient_resumed_from_a_checkpoint_equals_the_uninterrupted_run(
 
 def test_algorithm1_tracking_phase_resumed_in_a_later_stage_equals_the_uninterrupted_run():
     ssys, tsys = make_system("mass_spring_damper"), make_system("mass_spring_damper", params={"mass": 2.0})
-    cfg = TransferConfig(n_source=4, n_target=3, m=3, init_repeats=2, init_horizons=(10, 20),
+    cfg = TransferConfig(n_source=4, n_target=3, m=3, init_repeats=2, init_horizons=(10, 20), aligner="uma",
                          init=PGConfig(iterations=3, rollouts=2, step_size=0.3))
     rngs = rng_streams(5)
     pi_s = lqr_policy(ssys, 1.0)

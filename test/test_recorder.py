@@ -131,7 +131,7 @@ def test_recorded_session_reads_back_with_counts_and_arrays(graph, tmp_path, sto
             np.testing.assert_array_equal(np.asarray(m.states).reshape(5, 2), s)
 
     # offline Phase I from the bag == the core on the published arrays, exactly
-    cfg = TransferConfig(k=3)
+    cfg = TransferConfig(k=3, aligner="uma")
     mapping, _, _ = align_from_bags(bag, bag, cfg, source_role="source_optimal", target_role="target_random")
     ref = learn_mapping(np.concatenate([ro.states for ro in src]), np.concatenate([ro.states for ro in tgt]), cfg,
                         s_sys, t_sys)
@@ -150,7 +150,7 @@ def test_offline_alignment_from_the_bag_equals_the_online_alignment(graph, tmp_p
         "output": str(bag), "topics": [src_t, tgt_t, map_t], "types": [TRAJ, TRAJ, "maxdt_interfaces/msg/InterStateMapping"],
         "transient_local_topics": [map_t], "flush_every": 1})
     al = g.start("alignment", namespace="/al", parameters={
-        "source_topic": src_t, "target_topic": tgt_t, "output_topic": map_t, "n_source": 8, "n_target": 6, "k": 3})
+        "source_topic": src_t, "target_topic": tgt_t, "output_topic": map_t, "n_source": 8, "n_target": 6, "aligner": "uma", "k": 3})
     online = g.subscribe(MappingMsg, map_t, qos.LATCHED)
     src_pub = g.node.create_publisher(TrajectoryBatch, src_t, qos.TRAJECTORIES)
     tgt_pub = g.node.create_publisher(TrajectoryBatch, tgt_t, qos.TRAJECTORIES)
@@ -169,7 +169,7 @@ def test_offline_alignment_from_the_bag_equals_the_online_alignment(graph, tmp_p
     assert _stop(rec, signal.SIGINT) == 0, rec.log_text(3000)
 
     live = convert.msg_to_mapping(online[-1])
-    offline, s_tr, t_tr = align_from_bags(bag, bag, TransferConfig(k=3), source_topic=src_t, target_topic=tgt_t,
+    offline, s_tr, t_tr = align_from_bags(bag, bag, TransferConfig(k=3, aligner="uma"), source_topic=src_t, target_topic=tgt_t,
                                           n_source=8, n_target=6)
     assert (s_tr.n, t_tr.n) == (8, 6)
     for name in ("chi_s", "chi_s_pinv", "alpha_s", "alpha_t"):
@@ -185,7 +185,7 @@ def test_offline_alignment_from_the_bag_equals_the_online_alignment(graph, tmp_p
     # the alignment node reading the bag instead of live topics publishes the same χ_S
     al_bag = g.start("alignment", namespace="/albag", parameters={
         "source_bag": str(bag), "target_bag": str(bag), "source_bag_topic": src_t, "target_bag_topic": tgt_t,
-        "output_topic": "/albag/chi_s", "n_source": 8, "n_target": 6, "k": 3})
+        "output_topic": "/albag/chi_s", "n_source": 8, "n_target": 6, "aligner": "uma", "k": 3})
     from_bag = g.subscribe(MappingMsg, "/albag/chi_s", qos.LATCHED)
     g.wait_until(lambda: from_bag, 60.0, "chi_S from the alignment node reading the bag", procs=[al_bag])
     got = convert.msg_to_mapping(from_bag[-1])

@@ -49,14 +49,14 @@ def test_published_chi_s_equals_the_cores_and_realigns_on_a_newer_batch(graph):
     rand = LinearGaussianPolicy.random(2, 1, 1.0, rng)
     tgt = sample_traces(InProcessEnv(tsys), rand, 4, rng, 25)
     tgt2 = sample_traces(InProcessEnv(tsys), rand, 4, rng, 25)
-    cfg = TransferConfig(n_source=6, n_target=4)
+    cfg = TransferConfig(n_source=6, n_target=4, aligner="uma")  # the paper's: a Procrustes score, k
     expected = learn_mapping(src.states, tgt.states, cfg, ssys, tsys)
     expected2 = learn_mapping(src.states, tgt2.states, cfg, ssys, tsys)
 
     got = g.subscribe(MappingMsg, "/al/chi_s", qos.LATCHED)
     g.start("alignment", namespace="/al", parameters={
         "source_topic": "/s/trajectories", "target_topic": "/t/trajectories", "output_topic": "/al/chi_s",
-        "n_source": 6, "n_target": 4})
+        "n_source": 6, "n_target": 4, "aligner": "uma"})
     spub = g.node.create_publisher(type(trajectories_to_msg(src)), "/s/trajectories", qos.TRAJECTORIES)
     tpub = g.node.create_publisher(type(trajectories_to_msg(src)), "/t/trajectories", qos.TRAJECTORIES)
     names = list(ssys.state_names)
