@@ -20,5 +20,5 @@
     constraint: joint    # joint | within
     center: false
     stride: 1
-    aligner: dynamics    # = sm_to_sm's transfer.aligner (the node's default is the paper's uma)
+    aligner: dynamics    # = sm_to_sm's transfer.aligner (also the node's default: core.align.DEFAULT_ALIGNER)
     aligner_params: ""   # sm_to_sm's aligner takes its defaults

@@ -81,9 +81,9 @@ def test_a_mapping_given_with_p_is_one_clear_line():
 
 def test_the_readme_alignment_commands_use_the_scenario_aligner():
     """Defect 3: every `ros2 run maxdt_ros alignment` line of the README and docs/, and config/alignment.yaml
-    that the hand-started graph uses, align with the scenario's aligner (sm_to_sm: dynamics), not
-    the node's default (uma): else the node's χ_S is another one than `maxdt align --config` and
-    the in-process run give."""
+    that the hand-started graph uses, name the scenario's aligner (sm_to_sm: dynamics; the node's
+    default, core.align.DEFAULT_ALIGNER, is the same today): else a scenario with another aligner
+    would get another χ_S than `maxdt align --config` and the in-process run give."""
     from maxdt_ros.experiments.suite import load_scenario
 
     cfg = REPO / "config"
