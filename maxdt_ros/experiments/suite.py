@@ -30,7 +30,7 @@ from ..core import metrics
 __all__ = [
     "TaskSpec", "SourcePolicySpec", "EvalSpec", "Scenario", "SCENARIO_DIR", "SCENARIOS",
     "load_scenario", "scenario_path", "config_dirs", "source_policy", "train_source_policy", "run_seed", "summarise",
-    "best_no_source", "NO_SOURCE_ROWS", "MODEL_ROWS",
+    "best_no_source", "NO_SOURCE_ROWS", "MODEL_ROWS", "source_policy_path",
 ]
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "config" / "experiments"
@@ -62,7 +62,7 @@ DEFAULT_LINE8 = {"init_start": "arx", "init_method": "none", "candidates": ["sou
                  "select_starts": 5, "model_check": 1.5}
 #: zero-shot hand-over (the mapped rows): π*_S through χ_S and the action map, no line-8 PG
 MAPPED_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": [], "trace_policy": "zero"}
-#: every row of a table, in order, for a scenario whose only aligner is the default ``uma``
+#: every row of a table, in order, for a scenario whose only aligner is ``uma`` (the default is ``dynamics``)
 ROWS = BASELINE_ROWS + (DEFAULT_ROW, "mapped_uma", PAPER_ROW) + REFERENCE_ROWS
 #: rows whose θ_T⁽⁰⁾ comes from a mapping (compared with the control)
 SCENARIOS = ("sm_to_sm", "cp_to_cp", "3cp_to_3cp", "qr_to_qr", "sm_to_cp", "cp_to_3cp", "cp_to_qr",
@@ -234,17 +234,24 @@ def _cache_dir() -> Path:
     return Path(root) / "source_policies"
 
 
-def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGaussianPolicy, dict]:
-    """π*_S for the scenario, trained once and cached by a hash of the source task and settings."""
-    system = sc.source.build()
+def source_policy_path(sc: Scenario) -> tuple[Path, str]:
+    """Where π*_S of the scenario is cached, ``<cache>/source_policies/<system>-<key>.npz`` (it may
+    not exist), and the key: a hash of the source task and the source-policy settings. The one
+    definition for the suite and the graph's source learner (``source_policy_cache``)."""
     task = {k: v for k, v in asdict(sc.source).items()
             if not (k in ("observe",) + CONDITION_KEYS and v is None)}  # keys as before observe
     spec = {"task": task, "policy": asdict(sc.source_policy), "version": 1}
     key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+    return _cache_dir() / f"{sc.source.build().name}-{key}.npz", key
+
+
+def source_policy(sc: Scenario, cache: bool = True, log=print) -> tuple[LinearGaussianPolicy, dict]:
+    """π*_S for the scenario, trained once and cached by a hash of the source task and settings."""
+    system = sc.source.build()
+    path, key = source_policy_path(sc)
     env = InProcessEnv(system)
     starts = system.sample_start(np.random.default_rng(sc.evaluation.seed + 1), sc.evaluation.starts)
     j_lqr = evaluate(env, lqr_policy(system, sc.source_policy.sigma), starts)
-    path = _cache_dir() / f"{system.name}-{key}.npz"
     sp = sc.source_policy
     if sp.method == "lqr":
         pol = lqr_policy(system, sp.sigma)

@@ -83,7 +83,7 @@ def transfer_to_robot(bag, *, state_topic: str, command_topic: str, target_syste
     if cfg is None:
         from ..core.transfer import TransferConfig
 
-        cfg = TransferConfig(aligner={"name": "dynamics"})
+        cfg = TransferConfig()
     if isinstance(target_system, (str, Path)):
         target_system = resolve_task(target_system)
     if target_system is None:
@@ -157,7 +157,7 @@ def transfer_to_gym(task, *, scenario=None, source_bag: str | None = None, sourc
         from ..experiments.suite import load_scenario
 
         sc = load_scenario(str(scenario)) if not hasattr(scenario, "source") else scenario
-    cfg = cfg or (sc.transfer if sc is not None else TransferConfig(aligner={"name": "dynamics"}))
+    cfg = cfg or (sc.transfer if sc is not None else TransferConfig())
     env = gym_env(task, seed=seed)
     tsys = env.system
     try:

@@ -9,10 +9,7 @@ See the node module's docstring for what each role publishes.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -47,14 +44,9 @@ def source_policy_cache_file(sc) -> Path:
     Path
         ``<cache>/source_policies/<system>-<key>.npz`` (it may not exist).
     """
-    from ...core.systems.conditions import CONDITION_KEYS
-    from ...experiments.suite import _cache_dir
+    from ...experiments.suite import source_policy_path
 
-    task = {k: v for k, v in asdict(sc.source).items()
-            if not (k in ("observe",) + CONDITION_KEYS and v is None)}
-    spec = {"task": task, "policy": asdict(sc.source_policy), "version": 1}
-    key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
-    return _cache_dir() / f"{sc.source.build().name}-{key}.npz"
+    return source_policy_path(sc)[0]
 
 
 def pg_dict(res) -> dict:
