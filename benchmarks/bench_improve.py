@@ -27,7 +27,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from maxdt_ros.core import metrics  # noqa: E402
 from maxdt_ros.core.env import InProcessEnv  # noqa: E402
-from maxdt_ros.core.lqr import lqr_policy  # noqa: E402
 from maxdt_ros.core.pg import evaluate, policy_gradient, rollout  # noqa: E402
 from maxdt_ros.core.policy import LinearGaussianPolicy  # noqa: E402
 from maxdt_ros.core.transfer import rng_streams, run_maxdt  # noqa: E402
@@ -47,6 +46,9 @@ RULES = {
     "npg_s3": {"method": "npg", "accept": 10, "step_size": 3.0, "grow": 2.0},
 }
 
+#: the default row's line 8 before the ARX candidate (the reported results' θ_T⁽⁰⁾: the mapped π*_S)
+OLD_DEFAULT_LINE8 = {"init_start": "mapped", "init_method": "none", "candidates": ("source",), "trace_policy": "zero"}
+
 
 def _seeds(text: str) -> list[int]:
     if "-" in text:
@@ -60,11 +62,18 @@ def main(argv=None) -> int:
     ap.add_argument("--scenarios", default="cp_to_cp,qr_to_qr,sm_to_cp,3cp_to_3cp")
     ap.add_argument("--seeds", default="1000-1004")
     ap.add_argument("--rules", default="old,chosen")
-    ap.add_argument("--starts", default="ideal,default", help="of ideal, default, zero (θ = 0)")
+    ap.add_argument("--starts", default="ideal,default",
+                    help="of ideal, default, zero (θ = 0), source (π*_S as it is), mapped (the mapped π*_S: "
+                         "the default row before the ARX candidate)")
+    ap.add_argument("--rule", action="append", default=[], metavar="NAME=JSON",
+                    help="an extra rule: NAME={json overrides of the improve block}")
     ap.add_argument("--quick", action="store_true", help="the scenarios' quick settings")
     ap.add_argument("--iterations", type=int, default=None, help="improvement iterations (default: the scenario's)")
     ap.add_argument("--eval-starts", type=int, default=None)
     args = ap.parse_args(argv)
+    for spec in args.rule:
+        key, _, js = spec.partition("=")
+        RULES[key] = json.loads(js)
     out = {}
     for name in args.scenarios.split(","):
         sc = suite.load_scenario(name, quick=args.quick)
@@ -75,7 +84,7 @@ def main(argv=None) -> int:
         cfg = suite.line8_config(sc)
         eval_starts = tsys.sample_start(np.random.default_rng(sc.evaluation.seed), sc.evaluation.starts)
         probe = InProcessEnv(tsys)
-        star = lqr_policy(tsys, cfg.sigma)
+        star = suite.reference(sc, tsys, log=lambda *a: None)[0]  # the LQR; under conditions the best linear
         j_star = evaluate(probe, star, eval_starts)
         per = {}
         for seed in _seeds(args.seeds):
@@ -86,6 +95,13 @@ def main(argv=None) -> int:
                 dcfg = suite.row_config(sc, cfg, suite.DEFAULT_ROW)
                 tr = run_maxdt(InProcessEnv(ssys), InProcessEnv(tsys), pi_s, dcfg, seed, improve=False)
                 starts["default"] = tr.initial_policy
+            if "mapped" in args.starts:
+                mcfg = replace(suite.row_config(sc, cfg, suite.DEFAULT_ROW), **OLD_DEFAULT_LINE8)
+                tr = run_maxdt(InProcessEnv(ssys), InProcessEnv(tsys), pi_s, mcfg, seed, improve=False)
+                starts["mapped"] = tr.initial_policy
+            if "source" in args.starts:
+                if pi_s.theta.shape == star.theta.shape:  # same-domain only
+                    starts["source"] = star.with_theta(pi_s.theta)
             if "zero" in args.starts:
                 starts["zero"] = LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma)
             for rule in args.rules.split(","):
