@@ -322,3 +322,38 @@ def test_acceptance_config_is_checked():
         PGConfig(method="npg")
     with pytest.raises(ValueError, match="shrink"):
         PGConfig(accept=2, shrink=1.0)
+
+
+def test_improvement_sigma_is_the_run_with_that_policy_noise():
+    """``PGConfig.sigma``: the run equals the run of the same θ with that σ (two paths, bit for
+    bit), the returned policy has the caller's σ again, resuming works, and bad σ is refused."""
+    cp = make_system("cart_pole")
+    env = InProcessEnv(cp)
+    eval_starts = cp.sample_start(np.random.default_rng(1000), 20)
+    base = PGConfig(method="npg", iterations=6, rollouts=16, accept=4, step_size=3.0, grow=2.0)
+    saved = {}
+    rng_holder = {"rng": np.random.default_rng(3)}
+
+    def cb(it, res):
+        if it == 2:
+            saved["ck"] = json.loads(json.dumps(res.checkpoint()))
+            saved["rng"] = rng_holder["rng"].bit_generator.state
+
+    with_sigma = policy_gradient(env, lqr_policy(cp, sigma=3.0), PGConfig(**{**base.__dict__, "sigma": 0.5}),
+                                 rng_holder["rng"], eval_starts=eval_starts, callback=cb)
+    direct = policy_gradient(env, lqr_policy(cp, sigma=0.5), base, np.random.default_rng(3), eval_starts=eval_starts)
+    assert with_sigma.eval_returns == direct.eval_returns and with_sigma.accept == direct.accept
+    np.testing.assert_array_equal(with_sigma.policy.theta, direct.policy.theta)
+    np.testing.assert_array_equal(with_sigma.policy.sigma, lqr_policy(cp, sigma=3.0).sigma)
+    rng = np.random.default_rng()
+    rng.bit_generator.state = saved["rng"]
+    resumed = policy_gradient(env, lqr_policy(cp, sigma=3.0), PGConfig(**{**base.__dict__, "sigma": 0.5}), rng,
+                              eval_starts=eval_starts, resume=PGResult.from_checkpoint(saved["ck"]))
+    assert resumed.eval_returns == with_sigma.eval_returns and resumed.accept == with_sigma.accept
+    np.testing.assert_array_equal(resumed.policy.theta, with_sigma.policy.theta)
+    for bad in (0.0, -1.0, float("nan"), [[0.1]], []):
+        with pytest.raises(ValueError, match="sigma"):
+            PGConfig(sigma=bad)
+    with pytest.raises(ValueError, match="sigma"):
+        policy_gradient(env, lqr_policy(cp, sigma=3.0), PGConfig(**{**base.__dict__, "sigma": [0.1, 0.2]}),
+                        np.random.default_rng(0))

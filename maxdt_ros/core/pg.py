@@ -46,7 +46,7 @@ The acceptance rule (``accept > 0``, the improvement phase of every row)
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -347,6 +347,9 @@ class PGConfig:
     #: ``step_size``), ε · shrink after a rejected one
     grow: float = 1.5
     shrink: float = 0.5
+    #: the exploration noise σ (per action or one for all, the policy's action units) of this run;
+    #: None: the policy's own. The returned policy has the caller's σ again (module docstring)
+    sigma: float | list | None = None
 
     @property
     def stochastic_rollouts(self) -> int:
@@ -379,6 +382,10 @@ class PGConfig:
             raise ValueError(f"grow must be >= 1, got {self.grow!r}")
         if not (np.isfinite(self.shrink) and 0.0 < self.shrink < 1.0):
             raise ValueError(f"shrink must be in (0, 1), got {self.shrink!r}")
+        if self.sigma is not None:
+            sig = np.asarray(self.sigma, dtype=np.float64)
+            if sig.ndim > 1 or sig.size == 0 or not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+                raise ValueError(f"sigma must be None or finite values > 0 (one, or one per action), got {self.sigma!r}")
 
 
 @dataclass
@@ -487,6 +494,19 @@ def policy_gradient(
             f"policy shape {policy.theta.shape} ({policy.features}) does not fit {system.name} "
             f"with {system.state_dim} states and {system.action_dim} actions"
         )
+    if config.sigma is not None:
+        sig = np.asarray(config.sigma, dtype=np.float64)
+        if sig.size not in (1, policy.action_dim):
+            raise ValueError(f"config.sigma has {sig.size} values for {policy.action_dim} actions")
+        caller_sigma = policy.sigma
+        explore = LinearGaussianPolicy(policy.theta, sig, policy.features)
+        if resume is not None:
+            resume = PGResult.from_checkpoint({**resume.checkpoint(), "sigma": explore.sigma.tolist()})
+        result = policy_gradient(env, explore, replace(config, sigma=None), rng, starts_fn=starts_fn,
+                                 reward_fn=reward_fn, eval_starts=eval_starts, eval_reward_fn=eval_reward_fn,
+                                 callback=callback, resume=resume)
+        result.policy = LinearGaussianPolicy(result.policy.theta, caller_sigma, result.policy.features)
+        return result
     if config.accept:
         return _accept_gradient(env, policy, config, rng, starts_fn, reward_fn, eval_starts, eval_reward_fn,
                                 callback, resume)
