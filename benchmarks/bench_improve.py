@@ -8,6 +8,8 @@ success first -> final, the worst per-seed change, environment steps and wall ti
 
     python benchmarks/bench_improve.py [--scenarios cp_to_cp,qr_to_qr] [--seeds 1000-1004]
                                        [--rules old,accept] [--quick] [--iterations N]
+                                       [--starts ideal,default,mapped,source,zero]
+                                       [--rule 'NAME={"sigma": 0.03}']
 
 Seeds default to 1000-1004 (the reported seeds 100-109 choose nothing).
 """
@@ -44,6 +46,12 @@ RULES = {
     "npg": {"method": "npg", "accept": 10, "step_size": 0.3, "grow": 1.5},
     "npg_s1": {"method": "npg", "accept": 10, "step_size": 1.0, "grow": 1.5},
     "npg_s3": {"method": "npg", "accept": 10, "step_size": 3.0, "grow": 2.0},
+    # the improvement's own exploration noise (PGConfig.sigma); sigma None: the line-8 σ (before it)
+    "line8_sigma": {"sigma": None},
+    "s03": {"sigma": 0.03},
+    "s05": {"sigma": 0.05},
+    "s07": {"sigma": 0.07},
+    "s1": {"sigma": 0.1},
 }
 
 #: the default row's line 8 before the ARX candidate (the reported results' θ_T⁽⁰⁾: the mapped π*_S)

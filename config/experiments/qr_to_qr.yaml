@@ -37,7 +37,10 @@ transfer:
   init: {iterations: 10, rollouts: 60, step_size: 0.3}
   # lines 9-11: natural G(PO)MDP under the acceptance rule (core/pg.py; chosen on dev seeds 1000-1004,
   # benchmarks/bench_improve.py): 10 of the rollouts test each candidate on fixed starts
-  improve: {iterations: 40, rollouts: 50, method: npg, accept: 10, step_size: 3.0, grow: 2.0}
+  # The improvement explores with σ = 0.03 N (core/pg.py, PGConfig.sigma): the line-8 σ = 0.3 N is 60 % of the
+  # 0.5 N action limit, so exploring actions saturate and NPG stalled (from π*_S at log10 J/J* 0.04-0.11,
+  # from θ = 0 at 1.6-1.8); with it, ≤ 0.025 from both on dev seeds 1000-1007
+  improve: {iterations: 40, rollouts: 50, method: npg, accept: 10, step_size: 3.0, grow: 2.0, sigma: 0.03}
 # Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
 # anchored with a few corresponding coordinates a user could name (position pairs only)
 aligners:

@@ -41,6 +41,16 @@ The acceptance rule (``accept > 0``, the improvement phase of every row)
     to go less a quadratic value baseline, premultiplied by the Gaussian policy's exact Fisher
     matrix) is the estimator it uses: from the default row's θ_T⁽⁰⁾ it converged further than eNAC
     under the same rule (cp_to_cp 0.04 -> 0.001 against 0.02; qr_to_qr 0.15 -> 0.07 against 0.13, mean of 5 seeds).
+
+The improvement's own exploration noise (``PGConfig.sigma``; None: the policy's σ)
+    The run learns with that σ (it is the run of the same θ with that σ, bit for bit) and the
+    returned policy has the caller's σ again. Why: the quadrotor's σ = 0.3 N per rotor is 60 % of
+    its 0.5 N action limit, so exploring actions saturate and the gradient of the noisy objective
+    no longer points to the deterministic optimum: from π*_S the natural G(PO)MDP stalled at
+    log₁₀ J/J* 0.04-0.11 and from θ = 0 at 1.6-1.8; with σ = 0.03 (qr_to_qr, qr_to_qr_remapped)
+    or 0.05 (qr_to_qr_real, where sensor and process noise need more exploration) it ends at
+    ≤ 0.01 (≤ 0.025 under conditions) from both, on dev seeds 1000-1007
+    (benchmarks/bench_improve.py --rule; the scenario files' ``improve:`` blocks).
 """
 
 from __future__ import annotations
