@@ -53,8 +53,9 @@ transfer:
   # benchmarks/bench_improve.py): 10 of the rollouts test each candidate on fixed starts
   # The improvement explores with σ = 0.05 N (core/pg.py, PGConfig.sigma): the line-8 σ = 0.3 N is 60 % of the
   # 0.5 N action limit, so exploring actions saturate and NPG stalled (from π*_S at log10 J/J* 0.04-0.11,
-  # from θ = 0 at 1.6-1.8); with it, ≤ 0.025 from both on dev seeds 1000-1007 (0.03 explored too little under sensor and process noise: 0.02-0.05 from π*_S)
-  improve: {iterations: 40, rollouts: 50, method: npg, accept: 10, step_size: 3.0, grow: 2.0, sigma: 0.05}
+  # from θ = 0 at 1.6-1.8); with it, ≤ 0.02 from both on dev seeds 1000-1007 (0.03 explored too little under
+  # sensor and process noise: 0.02-0.05 from π*_S; shrink 0.7 instead of 0.5: from π*_S max 0.025 -> 0.019)
+  improve: {iterations: 40, rollouts: 50, method: npg, accept: 10, step_size: 3.0, grow: 2.0, sigma: 0.05, shrink: 0.7}
 # Aligner rows beside the default one (transfer.aligner): the paper's UMA, Gromov-Wasserstein, and
 # anchored with a few corresponding coordinates a user could name (position pairs only)
 aligners:

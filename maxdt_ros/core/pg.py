@@ -48,8 +48,8 @@ The improvement's own exploration noise (``PGConfig.sigma``; None: the policy's 
     its 0.5 N action limit, so exploring actions saturate and the gradient of the noisy objective
     no longer points to the deterministic optimum: from π*_S the natural G(PO)MDP stalled at
     log₁₀ J/J* 0.04-0.11 and from θ = 0 at 1.6-1.8; with σ = 0.03 (qr_to_qr, qr_to_qr_remapped)
-    or 0.05 (qr_to_qr_real, where sensor and process noise need more exploration) it ends at
-    ≤ 0.01 (≤ 0.025 under conditions) from both, on dev seeds 1000-1007
+    or 0.05 with ``shrink`` 0.7 (qr_to_qr_real, where sensor and process noise need more
+    exploration) it ends at ≤ 0.007 (≤ 0.02 under conditions) from both, on dev seeds 1000-1007
     (benchmarks/bench_improve.py --rule; the scenario files' ``improve:`` blocks).
 """
 
