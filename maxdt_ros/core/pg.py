@@ -41,12 +41,22 @@ The acceptance rule (``accept > 0``, the improvement phase of every row)
     to go less a quadratic value baseline, premultiplied by the Gaussian policy's exact Fisher
     matrix) is the estimator it uses: from the default row's θ_T⁽⁰⁾ it converged further than eNAC
     under the same rule (cp_to_cp 0.04 -> 0.001 against 0.02; qr_to_qr 0.15 -> 0.07 against 0.13, mean of 5 seeds).
+
+The improvement's own exploration noise (``PGConfig.sigma``; None: the policy's σ)
+    The run learns with that σ (it is the run of the same θ with that σ, bit for bit) and the
+    returned policy has the caller's σ again. Why: the quadrotor's σ = 0.3 N per rotor is 60 % of
+    its 0.5 N action limit, so exploring actions saturate and the gradient of the noisy objective
+    no longer points to the deterministic optimum: from π*_S the natural G(PO)MDP stalled at
+    log₁₀ J/J* 0.04-0.11 and from θ = 0 at 1.6-1.8; with σ = 0.03 (qr_to_qr, qr_to_qr_remapped)
+    or 0.05 with ``shrink`` 0.7 (qr_to_qr_real, where sensor and process noise need more
+    exploration) it ends at ≤ 0.007 (≤ 0.02 under conditions) from both, on dev seeds 1000-1007
+    (benchmarks/bench_improve.py --rule; the scenario files' ``improve:`` blocks).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -347,6 +357,9 @@ class PGConfig:
     #: ``step_size``), ε · shrink after a rejected one
     grow: float = 1.5
     shrink: float = 0.5
+    #: the exploration noise σ (per action or one for all, the policy's action units) of this run;
+    #: None: the policy's own. The returned policy has the caller's σ again (module docstring)
+    sigma: float | list | None = None
 
     @property
     def stochastic_rollouts(self) -> int:
@@ -379,6 +392,10 @@ class PGConfig:
             raise ValueError(f"grow must be >= 1, got {self.grow!r}")
         if not (np.isfinite(self.shrink) and 0.0 < self.shrink < 1.0):
             raise ValueError(f"shrink must be in (0, 1), got {self.shrink!r}")
+        if self.sigma is not None:
+            sig = np.asarray(self.sigma, dtype=np.float64)
+            if sig.ndim > 1 or sig.size == 0 or not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+                raise ValueError(f"sigma must be None or finite values > 0 (one, or one per action), got {self.sigma!r}")
 
 
 @dataclass
@@ -487,6 +504,19 @@ def policy_gradient(
             f"policy shape {policy.theta.shape} ({policy.features}) does not fit {system.name} "
             f"with {system.state_dim} states and {system.action_dim} actions"
         )
+    if config.sigma is not None:
+        sig = np.asarray(config.sigma, dtype=np.float64)
+        if sig.size not in (1, policy.action_dim):
+            raise ValueError(f"config.sigma has {sig.size} values for {policy.action_dim} actions")
+        caller_sigma = policy.sigma
+        explore = LinearGaussianPolicy(policy.theta, sig, policy.features)
+        if resume is not None:
+            resume = PGResult.from_checkpoint({**resume.checkpoint(), "sigma": explore.sigma.tolist()})
+        result = policy_gradient(env, explore, replace(config, sigma=None), rng, starts_fn=starts_fn,
+                                 reward_fn=reward_fn, eval_starts=eval_starts, eval_reward_fn=eval_reward_fn,
+                                 callback=callback, resume=resume)
+        result.policy = LinearGaussianPolicy(result.policy.theta, caller_sigma, result.policy.features)
+        return result
     if config.accept:
         return _accept_gradient(env, policy, config, rng, starts_fn, reward_fn, eval_starts, eval_reward_fn,
                                 callback, resume)
