@@ -122,3 +122,20 @@ def test_default_succeeds_in_any_convention(name, observe):
     assert succ_plain >= 0.9  # the premise: it does in the model's own convention
     _, succ, _ = _row(name, observe, "transfer")
     assert succ >= 0.9, f"{name} observed as {observe}: success {succ}"
+
+
+def test_the_improvement_explores_in_the_task_units():
+    """PG from θ = 0 (the zero row, quick, dev seed) on the mass-spring-damper observed with its force in units of
+    1/100 N learns as in newtons: its exploration noise σ is in the task's own action units. Before, σ = 1 in the
+    observed units was 0.01 N and the row stayed at 0.18 where the plain one reaches 0.046 (log ratio 0.59)."""
+    from maxdt_ros.experiments.suite import load_scenario, run_seed, source_policy
+
+    finals = {}
+    for key, observe in (("plain", None), ("units", UNITS["sm_to_sm"])):
+        sc = load_scenario("sm_to_sm", quick=True, overrides={"target": {"observe": observe}} if observe else None)
+        pi, _ = source_policy(sc, log=lambda *a: None)
+        rec = run_seed(sc, DEV_SEED, pi, ["zero"])["rows"]["zero"]
+        finals[key] = (rec["curve"][0], rec["curve"][-1])
+    assert finals["units"][0] == pytest.approx(finals["plain"][0], rel=1e-9)  # the same θ = 0 start
+    assert finals["plain"][-1] > 2 * finals["plain"][0]  # it learns (returns are negative costs)
+    assert abs(np.log10(finals["units"][-1] / finals["plain"][-1])) < 0.01, finals

@@ -508,6 +508,9 @@ def policy_gradient(
         sig = np.asarray(config.sigma, dtype=np.float64)
         if sig.size not in (1, policy.action_dim):
             raise ValueError(f"config.sigma has {sig.size} values for {policy.action_dim} actions")
+        obs = getattr(system, "observation", None)
+        if obs is not None:  # given in the task's own action units, as the policies' σ (transfer.trace_sigma)
+            sig = np.broadcast_to(sig, (policy.action_dim,)) * np.abs(obs.action.scale)
         caller_sigma = policy.sigma
         explore = LinearGaussianPolicy(policy.theta, sig, policy.features)
         if resume is not None:

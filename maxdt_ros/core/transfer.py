@@ -439,7 +439,8 @@ def start_policy(name: str, cfg: TransferConfig, target_system: System, random_p
     if name == "random":
         return random_policy
     if name == "zero":
-        return LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma, random_policy.features)
+        return LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, trace_sigma(tsys, cfg.sigma),
+                                          random_policy.features)
     if name == "arx":
         return arx_policy(tsys, target_traces, random_policy.sigma)
     if source_policy is None:
@@ -686,7 +687,8 @@ def run_maxdt(source_env: BatchedEnv, target_env: BatchedEnv, source_policy: Lin
         raise ValueError(f"source policy shape {source_policy.theta.shape} does not fit {ssys.name}")
     rngs = rng_streams(seed)
     timings: dict[str, float] = {}
-    random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma, rngs["random_init"],
+    random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, trace_sigma(tsys, cfg.sigma),
+                                                rngs["random_init"],
                                                 cfg.random_scale)
     t0 = time.perf_counter()
     traces_spent = 0

@@ -24,7 +24,8 @@ from ..core.systems import System, make_system
 from ..core.systems.conditions import CONDITION_KEYS
 from ..core.source_policy import SourcePolicySpec, train_source_policy
 from ..core.transfer import (DEFAULT_CURRICULA, TransferConfig, ideal_reflection, initial_policy, null_mapping,
-                             reference_mapping, rng_streams, run_maxdt, sample_traces, trace_points, trace_policy)
+                             reference_mapping, rng_streams, run_maxdt, sample_traces, trace_points, trace_policy,
+                             trace_sigma)
 from ..core import metrics
 
 __all__ = [
@@ -377,7 +378,7 @@ def run_seed(sc: Scenario, seed: int, pi_s: LinearGaussianPolicy, rows: Sequence
     cfg = line8_config(sc)
     per_iter = cfg.m * cfg.init_repeats
     line8_episodes = per_iter * cfg.init.iterations * len(cfg.init_horizons or (tsys.horizon,))
-    random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma,
+    random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, trace_sigma(tsys, cfg.sigma),
                                                 rng_streams(seed)["random_init"], cfg.random_scale)
     probe = InProcessEnv(tsys)
     star = reference(sc, tsys)[0]  # the LQR; under bench conditions the cached best linear policy
@@ -443,7 +444,8 @@ def _run_row(row, sc, cfg, senv, tenv, pi_s, seed, rngs, eval_starts, random_pol
     tsys, ssys = tenv.system, senv.system
     z = cfg.improve.rollouts
     if row in ("random", "zero"):
-        pol = random_policy if row == "random" else LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma)
+        pol = random_policy if row == "random" else LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim,
+                                                                               trace_sigma(tsys, cfg.sigma))
         res = policy_gradient(tenv, pol, cfg.improve, rngs["baseline"], eval_starts=eval_starts)
         return _row_record(tenv, res.eval_returns, 0, z, eval_starts, pol, res.policy)
     if row == "budget_matched":
@@ -533,12 +535,12 @@ def _model_lqr_row(tenv, cfg: TransferConfig, rngs, random_policy, j_random, eva
         from ..core.sysid import arx_lqr, fit_arx
 
         model = fit_arx(traces, tsys, ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
-        pol = lqr_policy(tsys, cfg.sigma, solution=arx_lqr(model, tsys))
+        pol = lqr_policy(tsys, trace_sigma(tsys, cfg.sigma), solution=arx_lqr(model, tsys))
         info = {"rms": model.rms.tolist(), "samples": model.samples, "order": list(model.order),
                 "cv_error": model.cv_error}
     else:
         model = fit_dynamics(traces, tsys, bias=DEFAULTS["bias"], ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
-        pol = lqr_policy(tsys, cfg.sigma, solution=model_lqr(model.F, model.G, model.b, tsys))
+        pol = lqr_policy(tsys, trace_sigma(tsys, cfg.sigma), solution=model_lqr(model.F, model.G, model.b, tsys))
         info = {"rms": model.rms.tolist(), "cond": model.cond, "samples": model.samples}
     res = policy_gradient(tenv, pol, cfg.improve, rngs["improve"], eval_starts=eval_starts)
     rec = _row_record(tenv, res.eval_returns, spent, cfg.improve.rollouts, eval_starts, pol, res.policy,
@@ -560,8 +562,9 @@ def _ars_row(tenv, cfg: TransferConfig, rngs, eval_starts) -> dict:
     every = max(1, round(cfg.improve.rollouts / per))
     iterations = (cfg.improve.iterations * cfg.improve.rollouts // (per * every)) * every
     a_cfg = replace(base, iterations=iterations, eval_every=every)
-    res = ars(tenv, a_cfg, rngs["baseline"], eval_starts=eval_starts, sigma=cfg.sigma)
-    first = LinearGaussianPolicy(res.thetas[0], cfg.sigma)
+    sigma = trace_sigma(tenv.system, cfg.sigma)
+    res = ars(tenv, a_cfg, rngs["baseline"], eval_starts=eval_starts, sigma=sigma)
+    first = LinearGaussianPolicy(res.thetas[0], sigma)
     return _row_record(tenv, res.eval_returns, 0, per * every, eval_starts, first, res.policy)
 
 

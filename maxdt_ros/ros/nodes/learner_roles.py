@@ -19,7 +19,7 @@ from ...core.mapping import procrustes_text
 from ...core.pg import PGResult, evaluate
 from ...core.policy import LinearGaussianPolicy
 from ...core.source_policy import train_source_policy
-from ...core.transfer import initial_target_policy, rng_streams, sample_traces, trace_policy
+from ...core.transfer import initial_target_policy, rng_streams, sample_traces, trace_policy, trace_sigma
 from .. import qos
 from ..convert import msg_to_mapping, msg_to_policy, policy_to_msg
 from ..waitset import ManualCallbackGroup
@@ -236,7 +236,7 @@ class TargetRole(Role):
         tsys, ssys = self.sc.target.build(), self.sc.source.build()
         tenv = node._env(node.sim_namespaces, tsys)
         rngs = rng_streams(self.p["seed"])
-        random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma,
+        random_policy = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, trace_sigma(tsys, cfg.sigma),
                                                     rngs["random_init"], cfg.random_scale)
         # the alignment traces: drawn again on resume (their own stream), so the alignment node
         # and a recorder of the resumed run get them too; none where χ_S is given (as in-process)
@@ -407,10 +407,10 @@ class BaselineRole(Role):
         env = node._env(node.sim_namespaces, tsys)
         rngs = rng_streams(self.p["seed"])
         if self.p["baseline_init"] == "random":
-            pol = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, cfg.sigma, rngs["random_init"],
-                                              cfg.random_scale)
+            pol = LinearGaussianPolicy.random(tsys.state_dim, tsys.action_dim, trace_sigma(tsys, cfg.sigma),
+                                              rngs["random_init"], cfg.random_scale)
         else:
-            pol = LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, cfg.sigma)
+            pol = LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, trace_sigma(tsys, cfg.sigma))
         node._set_phase("baseline")
         with np.errstate(over="ignore", invalid="ignore"):
             res = node._policy_gradient("baseline", env, pol, cfg.improve, rngs["baseline"], node._eval_starts(tsys))
