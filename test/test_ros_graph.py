@@ -317,8 +317,13 @@ def test_graph_rows_equal_the_in_process_rows(graph, tmp_path, case):
         assert summ["success"] == rec["success"]
     t = res["learners"]["target"]
     if case == "transfer":  # no tracking: the ARX model's LQR, π*_S as it is and the mapped π*_S compared
-        assert t["episodes"]["line8"] == 0 and set(t["selection"]) == {"arx", "mapped", "source", "success", "chosen"}
-        assert t["episodes"]["select"] == 3 * min(sc.transfer.m, suite_mod.DEFAULT_LINE8["select_starts"])
+        assert t["episodes"]["line8"] == 0
+        assert set(t["selection"]) == {"arx", "mapped", "source", "success", "chosen", "model_check"}
+        ruled_out = t["selection"]["model_check"]["ruled_out"]  # not run on the target: no episodes
+        assert all(t["selection"][c] is None for c in ruled_out) and set(t["selection"]["success"]) == (
+            {"arx", "mapped", "source"} - set(ruled_out))
+        assert t["episodes"]["select"] == len(t["selection"]["success"]) * min(
+            sc.transfer.m, suite_mod.DEFAULT_LINE8["select_starts"])
     if case == "mapped_dynamics":
         assert t["episodes"]["select"] == 0 and t["episodes"]["traces"] == sc.transfer.n_target
     if case == "fit_track":
