@@ -475,14 +475,13 @@ def arx_model(target_system: System, target_traces):
     return fit_arx(_traces(target_traces), target_system, ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
 
 
-def arx_policy(target_system: System, target_traces, sigma, model=None) -> LinearGaussianPolicy:
+def arx_policy(target_system: System, target_traces, sigma) -> LinearGaussianPolicy:
     """The ``arx`` start (see :func:`start_policy`); ValueError where the traces are missing or no
     static gain stabilises the fitted model."""
     from .lqr import lqr_policy
     from .sysid import arx_lqr
 
-    model = arx_model(target_system, target_traces) if model is None else model
-    return lqr_policy(target_system, sigma, solution=arx_lqr(model, target_system))
+    return lqr_policy(target_system, sigma, solution=arx_lqr(arx_model(target_system, target_traces), target_system))
 
 
 def trace_sigma(system: System, sigma) -> np.ndarray:
