@@ -70,7 +70,6 @@ def transfer_to_robot(bag, *, state_topic: str, command_topic: str, target_syste
     :mod:`maxdt_ros.core.systems.task_file`); default the scenario's target task. ``cfg``: the TransferConfig (aligner, ...); default the scenario's.
     """
     from ..bags.foreign import robot_traces, transfer_from_robot
-    from ..core.policy_file import save_policy
     from ..core.systems.task_file import resolve_task
 
     sc = None
@@ -117,19 +116,27 @@ def transfer_to_robot(bag, *, state_topic: str, command_topic: str, target_syste
                "action_map": mapping.metadata.get("action_map"), "chi_s": mapping.chi_s.tolist(),
                "gain": policy.theta[:-1].T.tolist(), "notes": notes,
                "warnings": list(mapping.metadata.get("warnings", []))}
+    write_outputs(summary, mapping, policy, target_system, mapping_out, policy_out,
+                  {k: summary[k] for k in ("source", "bag", "state_topic", "command_topic", "traces", "aligner",
+                                           "action_map") if k in summary})
+    return {"mapping": mapping, "policy": policy, "traces": traces, "summary": summary}
+
+
+def write_outputs(summary: dict, mapping, policy, system, mapping_out, policy_out, metadata: dict) -> None:
+    """The mapping file and the policy file (each if its path is given), their paths in ``summary``;
+    the policy file carries ``metadata``, the mapping's path and the transfer's formula."""
+    from ..core.policy_file import save_policy
+
     if mapping_out:
         Path(mapping_out).parent.mkdir(parents=True, exist_ok=True)
         mapping.save(mapping_out)
         summary["mapping"] = str(mapping_out)
     if policy_out:
-        save_policy(policy_out, policy, system=target_system.name, state_names=target_system.state_names,
-                    action_names=target_system.action_names, action_limit=target_system.action_limit,
-                    dt=target_system.dt, metadata={k: summary[k] for k in ("source", "bag", "state_topic",
-                                                                           "command_topic", "traces", "aligner",
-                                                                           "action_map") if k in summary}
-                    | {"mapping": str(mapping_out) if mapping_out else None, "transfer": "a_T = C pi*_S(chi_S+ s_T)"})
+        save_policy(policy_out, policy, system=system.name, state_names=system.state_names,
+                    action_names=system.action_names, action_limit=system.action_limit, dt=system.dt,
+                    metadata={**metadata, "mapping": str(mapping_out) if mapping_out else None,
+                              "transfer": "a_T = C pi*_S(chi_S+ s_T)"})
         summary["policy"] = str(policy_out)
-    return {"mapping": mapping, "policy": policy, "traces": traces, "summary": summary}
 
 
 def transfer_to_gym(task, *, scenario=None, source_bag: str | None = None, source_role: str | None = "source_optimal",
@@ -149,7 +156,6 @@ def transfer_to_gym(task, *, scenario=None, source_bag: str | None = None, sourc
     from ..core.gym_env import gym_env
     from ..core.pg import evaluate
     from ..core.policy import LinearGaussianPolicy
-    from ..core.policy_file import save_policy
     from ..core.transfer import TransferConfig, learn_mapping, rng_streams, sample_traces, start_policy, trace_sigma
 
     sc = None
@@ -179,15 +185,6 @@ def transfer_to_gym(task, *, scenario=None, source_bag: str | None = None, sourc
                "chi_s": mapping.chi_s.tolist(), "gain": policy.theta[:-1].T.tolist(), "return": j,
                "return_zero_policy": j0, "eval_starts": int(eval_starts),
                "warnings": list(mapping.metadata.get("warnings", []))}
-    if mapping_out:
-        Path(mapping_out).parent.mkdir(parents=True, exist_ok=True)
-        mapping.save(mapping_out)
-        summary["mapping"] = str(mapping_out)
-    if policy_out:
-        save_policy(policy_out, policy, system=tsys.name, state_names=tsys.state_names,
-                    action_names=tsys.action_names, action_limit=tsys.action_limit, dt=tsys.dt,
-                    metadata={"source": src_desc, "gym": env.label, "traces": n, "aligner": summary["aligner"],
-                              "mapping": str(mapping_out) if mapping_out else None,
-                              "transfer": "a_T = C pi*_S(chi_S+ s_T)"})
-        summary["policy"] = str(policy_out)
+    write_outputs(summary, mapping, policy, tsys, mapping_out, policy_out,
+                  {"source": src_desc, "gym": env.label, "traces": n, "aligner": summary["aligner"]})
     return {"mapping": mapping, "policy": policy, "summary": summary}
