@@ -275,7 +275,9 @@ def test_a_stopping_recorder_records_until_its_publishers_leave(graph, tmp_path)
     assert tr.iterations.tolist() == [0, 0, 1, 1, 2, 2, 3, 3]
     np.testing.assert_array_equal(tr.states, np.concatenate([ro.states for ro in batches]))
     summary = json.loads((bag / "recording.json").read_text())
-    assert summary["clean_exit"] is True and summary["drained_on_stop"] == 3
+    # the 3 batches published after the signal, and batch 0 too where it was still queued when the signal
+    # landed (its publisher's ack means the reader's middleware has it, not that the recorder took it)
+    assert summary["clean_exit"] is True and summary["drained_on_stop"] in (3, 4), summary
 
 
 def test_skip_copies_writes_each_batch_once_across_bags(graph, tmp_path):
