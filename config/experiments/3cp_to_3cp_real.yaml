@@ -22,8 +22,9 @@ target:
   # a random force of sigma = 0.2 N each step on the cart (0.4 % of the 50 N limit)
   disturbance: 0.2
   # (the chain's gains are in the thousands, so this little noise moves the cart: the J* policy
-  # itself ends outside the start box, ±0.05 m, in most evaluation starts, and metrics.success,
-  # "ends inside the start region", is 0 for every row here; the cost ratio is the measure)
+  # itself ends outside the start region in about three quarters of the evaluation starts
+  # (metrics.success on the true state, "ends inside the start region": 0.26 for J*, 0 for every
+  # row that learns; the cost ratio is the measure)
 source_policy:
   method: lqr
   sigma: 3.0
