@@ -219,7 +219,7 @@ REAL = ("cp_to_cp_real", "qr_to_qr_real", "3cp_to_3cp_real", "sm_to_cp_real")
 
 @pytest.mark.parametrize("name", REAL)
 def test_real_scenarios_are_the_shipped_pairs_with_a_bench_target(name):
-    from dataclasses import asdict
+    from dataclasses import asdict, replace
 
     from maxdt_ros.experiments.suite import SCENARIOS, load_scenario
 
@@ -230,7 +230,10 @@ def test_real_scenarios_are_the_shipped_pairs_with_a_bench_target(name):
     same = {k: v for k, v in asdict(sc.target).items() if k not in ("actuation_delay", "actuator_lag", "sensor_noise",
                                                                      "disturbance", "process_noise", "noise_seed")}
     assert same == {k: v for k, v in asdict(twin.target).items() if k in same}
-    assert sc.transfer == twin.transfer and sc.evaluation == twin.evaluation
+    # the improvement's exploration noise may differ (qr_to_qr_real's sensor noise already excites: its own
+    # sigma and shrink, measured on dev seeds and written in the file); everything else is the twin's
+    assert replace(sc.transfer, improve=twin.transfer.improve) == twin.transfer and sc.evaluation == twin.evaluation
+    assert replace(sc.transfer.improve, sigma=None, shrink=0.5) == replace(twin.transfer.improve, sigma=None, shrink=0.5)
 
 
 def test_unset_options_keep_the_source_policy_cache_key(monkeypatch, tmp_path):
