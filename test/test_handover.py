@@ -102,7 +102,8 @@ def test_selection_keeps_the_better_start_and_counts_its_episodes():
     cfg = TransferConfig(init_start="zero", init_method="none", candidates=("source",), m=8)
     theta0, _, _, episodes, sel = initial_target_policy(env, env, pi, null_mapping(4, 4), rand, cfg,
                                                         np.random.default_rng(2), starts)
-    assert set(sel) == {"zero", "source", "success"} and sel["source"] > sel["zero"]
+    assert set(sel) == {"zero", "source", "success", "chosen"} and sel["source"] > sel["zero"]
+    assert sel["chosen"] == "source"
     assert sel["success"] == {"zero": 0.0, "source": 1.0}
     np.testing.assert_array_equal(theta0.theta, pi.theta)
     assert episodes == {"line8": 0, "select": 16}
@@ -127,7 +128,7 @@ def test_selection_keeps_the_policy_that_succeeds_over_a_cheaper_one_that_fails(
     assert sel["source"] > sel["random"]  # the soft π*_S is cheaper ...
     assert sel["success"]["source"] < sel["success"]["random"] - SUCCESS_TOLERANCE  # ... and fails more
     np.testing.assert_array_equal(theta0.theta, stiff.theta)
-    assert episodes["select"] == 20
+    assert sel["chosen"] == "random" and episodes["select"] == 20
     # both succeed everywhere: the cheaper one (the task's LQR as π*_S) is kept
     theta0, _, _, _, sel = initial_target_policy(env, env, star, null_mapping(4, 4), stiff, cfg,
                                                  np.random.default_rng(2), starts)
