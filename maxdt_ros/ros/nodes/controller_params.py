@@ -26,7 +26,9 @@ PARAMETERS = [
           "(sensor_msgs/Imu) or state_batch (maxdt_interfaces/StateBatch, env 0)",
           one_of("joint_state", "imu", "state_batch")),
     Param("joints", None, "str_list", "JointState: one joint name per position coordinate of the task, in the "
-          "task's order (cart-pole: ['cart', 'pole'] for x, theta; the rates come from the same joints' velocity)"),
+          "task's order (cart-pole: ['cart', 'pole'] for x, theta; the rates come from the same joints' velocity); "
+          "a joint of another zero, sign or unit as 'name:coordinate:offset=pi:sign=-1:scale=...', as maxdt align's "
+          "--joints"),
     Param("state_map", None, "str_list", "instead of joints: one '<joint>.position' / '<joint>.velocity' per state "
           "coordinate (Imu: roll, pitch, yaw, roll_rate, pitch_rate, yaw_rate, p, q, r)"),
     Param("command_topic", "command", "str", "the robot's std_msgs/Float64MultiArray command topic"),
