@@ -10,11 +10,9 @@ test_robot_transfer's."""
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import shlex
-import subprocess
 import sys
 
 import numpy as np
@@ -27,9 +25,9 @@ from doc_pages import page  # noqa: E402
 from ros_util import graph  # noqa: E402,F401  (fixture)
 
 import test_robot_transfer  # noqa: E402
-from test_robot_readme import ROBOT_SECONDS, as_local_command, readme_robot_commands  # noqa: E402
-from test_robot_transfer import (RTF, ROBOT, START_TIMEOUT, foreign_robots, lqr_policy_file,  # noqa: E402
-                                 robot_lqr_gain, run_controller, start_robot, stop)
+from test_robot_readme import (ROBOT_SECONDS, align_effort_and_command, as_local_command,  # noqa: E402
+                               closed_loop_report, readme_robot_commands)
+from test_robot_transfer import RTF, ROBOT, START_TIMEOUT, foreign_robots, start_robot, stop  # noqa: E402
 
 #: the robot's convention: the hinge reads hinge_sign × θ + hinge_zero, wrapped to [-π, π)
 HINGE = {"hinge_zero": math.pi, "hinge_sign": -1.0}
@@ -98,42 +96,12 @@ def test_hanging_zero_robot_through_the_pages_lines_within_2x_its_lqr(graph, tmp
     h = np.asarray(hinge)
     assert np.median(np.abs(h)) > 2.5 and (h > 0).any() and (h < 0).any(), (h.min(), h.max())
     # 2. the page's maxdt align (effort), and the same bag from the command topic alone
-    env = dict(g.env)  # the working tree's package first (the run is in tmp_path)
-    proc = subprocess.run(align_cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "'theta'" not in proc.stderr, proc.stderr  # no warning: far from the goal, a full-turn jump
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    cmd_only = list(align_cmd)
-    i = cmd_only.index("--effort-joints")
-    del cmd_only[i:i + 2]
-    cmd_only[cmd_only.index("policy.json")] = "policy_command.json"
-    cmd_only[cmd_only.index("mapping.npz")] = "mapping_command.npz"
-    proc = subprocess.run(cmd_only, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "'theta'" not in proc.stderr, proc.stderr
-    summary_cmd = json.loads(proc.stdout.strip().splitlines()[-1])
+    (summary, err), (summary_cmd, err_cmd) = align_effort_and_command(align_cmd, tmp_path, dict(g.env))
+    assert "'theta'" not in err, err  # no warning: far from the goal, a full-turn jump
+    assert "'theta'" not in err_cmd, err_cmd
     # 3. the page's controller on a fresh robot (same convention), against the robot's own LQR run by
-    # the same controller with the same joint spec, from the same start states (watchdog as test_robot_readme)
-    params = {"state_topic": "/robot/joint_states", "joints": joints, "watchdog_timeout": 0.25}
-    ctl_cmd = ctl_cmd + ["-p", "watchdog_timeout:=0.25"]
-    eps, st = run_controller(g, "cart_pole", "/robot", None, "page", 4, params, command=ctl_cmd, cwd=tmp_path)
-    phys = foreign_robots.CartPolePhysics()
-    lqr, lqr_st = run_controller(g, "cart_pole", "/robot", lqr_policy_file(tmp_path, phys, 0.01, "cart_pole"), "lqr",
-                                 4, params)
-    cmd_eps, cmd_st = run_controller(g, "cart_pole", "/robot", tmp_path / "policy_command.json", "command", 4, params)
-    assert [e["start"] for e in eps] == [e["start"] for e in lqr] == [e["start"] for e in cmd_eps]
-    j, j_lqr, j_cmd = (float(np.mean([e["cost"] for e in x])) for x in (eps, lqr, cmd_eps))
-    report = {"robot_seconds": summary["robot_seconds"], "traces": summary["traces"], "cuts": summary["cuts"],
-              "cost": j, "lqr_cost": j_lqr, "ratio": j / j_lqr, "falls": sum(e["fell"] for e in eps),
-              "lqr_falls": sum(e["fell"] for e in lqr),
-              "gain": summary["gain"], "lqr_gain": (-robot_lqr_gain(phys, 0.01)).tolist(),
-              "late_share": {"page": st["late_share"], "lqr": lqr_st["late_share"], "command": cmd_st["late_share"]},
-              "runs": {"page": st["runs"], "lqr": lqr_st["runs"], "command": cmd_st["runs"]},
-              "command_topic": {"ratio": j_cmd / j_lqr, "falls": sum(e["fell"] for e in cmd_eps),
-                                "gain": summary_cmd["gain"], "command_delay": summary_cmd["command_delay"],
-                                "robot_seconds": summary_cmd["robot_seconds"]}}
-    print(json.dumps(report))
-    (tmp_path / "report.json").write_text(json.dumps(report))
+    # the same controller with the same joint spec, from the same start states
+    report = closed_loop_report(g, tmp_path, ctl_cmd, joints, "page", summary, summary_cmd)
     assert summary["robot_seconds"] <= 120.0 and summary_cmd["robot_seconds"] <= 120.0
     assert report["lqr_falls"] == 0, report
     assert report["falls"] == 0 and report["ratio"] <= 2.0, report

@@ -71,25 +71,46 @@ def test_readme_transfer_to_your_robot_within_2x_its_lqr(graph, tmp_path):
                  START_TIMEOUT + ROBOT_SECONDS / RTF * 3, f"{ROBOT_SECONDS} s of robot time")
     stop([rec], [exc, robot])
     # 2. the README's maxdt align (effort), and the same bag from the command topic alone
-    env = dict(g.env)  # the working tree's package first (the run is in tmp_path)
+    (summary, _), (summary_cmd, _) = align_effort_and_command(align_cmd, tmp_path, dict(g.env))
+    assert (tmp_path / "mapping.npz").is_file() and (tmp_path / "policy.json").is_file()
+    # 3. the README's controller on a fresh robot, against the robot's own LQR (same start states)
+    report = closed_loop_report(g, tmp_path, ctl_cmd, ["cart", "pole"], "readme", summary, summary_cmd)
+    assert summary["robot_seconds"] <= 120.0
+    assert report["falls"] == 0, report
+    assert report["ratio"] <= 2.0, report
+    # from the command topic's timing alone (the recorder stamps by arrival): 1.01-1.10 in six runs
+    assert report["command_topic"]["falls"] == 0 and report["command_topic"]["ratio"] <= 2.0, report
+
+
+def align_effort_and_command(align_cmd: list[str], tmp_path, env: dict):
+    """The page's ``maxdt align`` as written (the JointState effort), then the same bag from the
+    command topic alone (``--effort-joints`` dropped, its own output files): each run's summary
+    (its last stdout line) and its stderr. The working tree's package first (the run is in tmp_path)."""
     proc = subprocess.run(align_cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert (tmp_path / "mapping.npz").is_file() and (tmp_path / "policy.json").is_file()
-    cmd_only = [a for a in align_cmd]
+    cmd_only = list(align_cmd)
     i = cmd_only.index("--effort-joints")
     del cmd_only[i:i + 2]
     cmd_only[cmd_only.index("policy.json")] = "policy_command.json"
     cmd_only[cmd_only.index("mapping.npz")] = "mapping_command.npz"
-    proc = subprocess.run(cmd_only, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    summary_cmd = json.loads(proc.stdout.strip().splitlines()[-1])
-    # 3. the README's controller on a fresh robot, against the robot's own LQR (same start states)
-    # the robot's clock runs 4x the wall and stalls with the loaded test machine: a watchdog on the
-    # wall clock at 1.5 periods (2.5 ms here) would fire at every stall and inject zero commands
-    params = {"state_topic": "/robot/joint_states", "joints": ["cart", "pole"], "watchdog_timeout": 0.25}
+    proc_cmd = subprocess.run(cmd_only, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert proc_cmd.returncode == 0, proc_cmd.stdout + proc_cmd.stderr
+    return ((json.loads(proc.stdout.strip().splitlines()[-1]), proc.stderr),
+            (json.loads(proc_cmd.stdout.strip().splitlines()[-1]), proc_cmd.stderr))
+
+
+def closed_loop_report(g, tmp_path, ctl_cmd: list[str], joints: list[str], label: str, summary: dict,
+                       summary_cmd: dict) -> dict:
+    """The page's controller line on a fresh robot, the robot's own LQR and the command-only policy,
+    each run by the same controller with the same joint spec from the same start states; the costs,
+    their ratios to the LQR's and the falls, printed and written as report.json.
+
+    The robot's clock runs 4x the wall and stalls with the loaded test machine: a watchdog on the
+    wall clock at 1.5 periods (2.5 ms here) would fire at every stall and inject zero commands, so
+    every run has ``watchdog_timeout: 0.25``."""
+    params = {"state_topic": "/robot/joint_states", "joints": joints, "watchdog_timeout": 0.25}
     ctl_cmd = ctl_cmd + ["-p", "watchdog_timeout:=0.25"]
-    eps, st = run_controller(g, "cart_pole", "/robot", None, "readme", 4, params, command=ctl_cmd, cwd=tmp_path)
+    eps, st = run_controller(g, "cart_pole", "/robot", None, label, 4, params, command=ctl_cmd, cwd=tmp_path)
     phys = foreign_robots.CartPolePhysics()
     lqr, lqr_st = run_controller(g, "cart_pole", "/robot", lqr_policy_file(tmp_path, phys, 0.01, "cart_pole"), "lqr",
                                  4, params)
@@ -98,17 +119,14 @@ def test_readme_transfer_to_your_robot_within_2x_its_lqr(graph, tmp_path):
     j, j_lqr, j_cmd = (float(np.mean([e["cost"] for e in x])) for x in (eps, lqr, cmd_eps))
     report = {"robot_seconds": summary["robot_seconds"], "traces": summary["traces"], "cuts": summary["cuts"],
               "cost": j, "lqr_cost": j_lqr, "ratio": j / j_lqr, "falls": sum(e["fell"] for e in eps),
+              "lqr_falls": sum(e["fell"] for e in lqr),
               "gain": summary["gain"], "lqr_gain": (-robot_lqr_gain(phys, 0.01)).tolist(),
               "action_map": summary["action_map"],
-              "late_share": {"readme": st["late_share"], "lqr": lqr_st["late_share"], "command": cmd_st["late_share"]},
-              "runs": {"readme": st["runs"], "lqr": lqr_st["runs"], "command": cmd_st["runs"]},
+              "late_share": {label: st["late_share"], "lqr": lqr_st["late_share"], "command": cmd_st["late_share"]},
+              "runs": {label: st["runs"], "lqr": lqr_st["runs"], "command": cmd_st["runs"]},
               "command_topic": {"ratio": j_cmd / j_lqr, "falls": sum(e["fell"] for e in cmd_eps),
                                 "gain": summary_cmd["gain"], "command_delay": summary_cmd["command_delay"],
-                                "switches": summary_cmd["switches"]}}
+                                "switches": summary_cmd["switches"], "robot_seconds": summary_cmd["robot_seconds"]}}
     print(json.dumps(report))
     (tmp_path / "report.json").write_text(json.dumps(report))
-    assert summary["robot_seconds"] <= 120.0
-    assert report["falls"] == 0, report
-    assert report["ratio"] <= 2.0, report
-    # from the command topic's timing alone (the recorder stamps by arrival): 1.01-1.10 in six runs
-    assert report["command_topic"]["falls"] == 0 and report["command_topic"]["ratio"] <= 2.0, report
+    return report

@@ -387,6 +387,7 @@ def stress(tmp: Path, rounds: int, seed: int, kinds: list[str] | None = None) ->
     def one(kind: _Kind, i: int, r: random.Random) -> None:
         proc = kind.start(i)
         try:
+            # seeded random moments to signal at (the stress test's point), not waits for a state
             time.sleep(r.uniform(0.0, kind.first_s))
             phase = _phase(proc)
             sent = _burst(proc, r)
