@@ -24,13 +24,17 @@ commands between its scheduled states.
 ``--load N`` (old name ``--hogs N``) runs N busy-loop processes (at the bench's niceness) beside it
 for the load; the bench starts them and always stops them (also on an error, SIGINT or SIGTERM;
 with ``PR_SET_PDEATHSIG`` they go if the bench is killed). ``--domain D`` runs on ROS_DOMAIN_ID D
-(default: a free domain the bench claims).
+(default: a free domain the bench claims). ``--realtime PRIO`` runs the controller with
+``realtime_priority`` PRIO and this process, the robot, at SCHED_FIFO PRIO too (a robot's driver
+runs real-time beside its controller; the busy processes never do); ``--repeat R`` makes R latency
+runs of ``--seconds`` each, one JSON line per run, then the summary (the goal: ``--repeat 10``).
 
 The last line is one JSON object, in every mode: ``{"latency_p50_ms", "latency_p99_ms",
 "latency_p999_ms", "controller_take_to_publish_p50_ms", "controller_take_to_publish_p99_ms",
 "load", "domain_id", "loadavg_1min", ...}`` (plus ``watchdog_periods_max`` ... or the soak's counts).
 
     python benchmarks/bench_controller.py [--seconds 10] [--rate 100] [--stalls 5] [--load N] [--domain D]
+    python benchmarks/bench_controller.py --load 2 --stalls 0 --repeat 10 --realtime 50
     python benchmarks/bench_controller.py --soak 300 --rate 100 --load 4
 """
 
@@ -101,7 +105,20 @@ def main(argv=None) -> int:
                     "by the bench (--hogs: the old name)")
     ap.add_argument("--domain", type=int, default=None, metavar="D",
                     help="the ROS_DOMAIN_ID to use (0-232; default: claim a free one)")
+    ap.add_argument("--realtime", type=int, default=0, metavar="PRIO",
+                    help="SCHED_FIFO priority for the controller (its realtime_priority) and for this process, "
+                    "the robot (0: off; the busy processes never get it); where the OS refuses, said and run without")
+    ap.add_argument("--lock-memory", action="store_true", help="the controller's lock_memory (mlockall)")
+    ap.add_argument("--cpu", type=int, default=None, metavar="C",
+                    help="the controller's cpu_affinity: pin it to core C (default: any)")
+    ap.add_argument("--repeat", type=int, default=1, metavar="R",
+                    help="latency runs of --seconds each, one JSON line per run and a summary line (the goal's "
+                    "10 runs of 10 s: --repeat 10)")
     args = ap.parse_args(argv)
+    if not 0 <= args.realtime <= 99:
+        ap.error(f"--realtime: a SCHED_FIFO priority is in 1-99 (0: off), got {args.realtime}")
+    if args.repeat < 1:
+        ap.error(f"--repeat: must be >= 1, got {args.repeat}")
     if args.load < 0:
         ap.error(f"--load: must be >= 0, got {args.load}")
     if args.domain is not None and not 0 <= args.domain <= 232:
@@ -128,7 +145,9 @@ def main(argv=None) -> int:
     waiter = Waiter(ctx, subscriptions=[sub])
     cmd = node_command("controller", parameters={
         "policy_file": str(_policy_file(tmp)), "state_topic": "/bench/joint_states", "joints": ["cart", "pole"],
-        "command_topic": "/bench/command", "watchdog_timeout": args.watchdog_timeout})
+        "command_topic": "/bench/command", "watchdog_timeout": args.watchdog_timeout,
+        "realtime_priority": args.realtime, "lock_memory": args.lock_memory,
+        **({"cpu_affinity": [float(args.cpu)]} if args.cpu is not None else {})})
     ctl = NodeProcess("controller", cmd, env=env, log_path=tmp / "controller.log")
     period = 1.0 / args.rate
     msg = JointState(name=["pole", "cart"], position=[0.01, 0.0], velocity=[0.0, 0.0], effort=[0.0, 0.0])
@@ -246,22 +265,49 @@ def main(argv=None) -> int:
                   f"{_fmt(out['controller_take_to_publish_p99_ms'])} ms")
             print(json.dumps(out))
             return 0
-        lat, arrival = [], []
+        if args.realtime:
+            from maxdt_ros.ros import realtime
+
+            why = realtime.set_fifo(args.realtime)  # the robot: this process (the busy ones started before)
+            bench_rt = args.realtime if why is None else 0
+            if why:
+                print(f"bench: {why}; running without it", file=sys.stderr)
+        else:
+            bench_rt = 0
+
+        def latency_run(n: int, answered_before: int) -> dict:
+            lat, arrival = [], []
+            next_t = time.perf_counter()
+            for j in range(n):
+                t_pub = send(j)
+                got = []
+                while not got and time.perf_counter() - t_pub < period * 0.95:
+                    waiter.wait(max(period * 0.95 - (time.perf_counter() - t_pub), 0.0))
+                    got = take_all()
+                if got:
+                    lat.append(got[0][0] - t_pub)
+                    if got[0][2] > 0:
+                        arrival.append((got[0][2] - sent_wall_ns["last"]) * 1e-9)
+                next_t += period
+                time.sleep(max(next_t - time.perf_counter(), 0.0))
+            r = {"states": n, "answered": len(lat), **_percentiles(np.asarray(lat) * 1e3)}
+            if arrival:  # without this process's own wake-up: the command's arrival in its middleware
+                arr_ms = np.asarray(arrival) * 1e3
+                r.update(arrival_latency_p50_ms=float(np.percentile(arr_ms, 50)),
+                         arrival_latency_p99_ms=float(np.percentile(arr_ms, 99)))
+            # at least the answers this process took (its window: the controller's last 2000 commands)
+            r.update(controller_latency(answered_before + len(lat)))
+            return r
+
         n = int(args.seconds * args.rate)
-        next_t = time.perf_counter()
-        for j in range(n):
-            t_pub = send(j)
-            got = []
-            while not got and time.perf_counter() - t_pub < period * 0.95:
-                waiter.wait(max(period * 0.95 - (time.perf_counter() - t_pub), 0.0))
-                got = take_all()
-            if got:
-                lat.append(got[0][0] - t_pub)
-                if got[0][2] > 0:
-                    arrival.append((got[0][2] - sent_wall_ns["last"]) * 1e-9)
-            next_t += period
-            time.sleep(max(next_t - time.perf_counter(), 0.0))
-        own = controller_latency(len(lat))  # at least the answers this process took
+        runs, answered = [], 0
+        for r in range(args.repeat):
+            runs.append(latency_run(n, answered))
+            answered += runs[-1]["answered"]
+            if args.repeat > 1:
+                print(json.dumps({"run": r + 1, **runs[-1]}), flush=True)
+        own = {k: runs[-1][k] for k in ("controller_take_to_publish_p50_ms", "controller_take_to_publish_p99_ms",
+                                         "controller_commands")}
         stalls = []
         for _ in range(args.stalls):
             t_last = None
@@ -280,19 +326,24 @@ def main(argv=None) -> int:
                         t_zero = t
                         break
             stalls.append(float("inf") if t_zero is None else (t_zero - t_last) / period)
-        lat_ms = np.asarray(lat) * 1e3
-        out = {"rate_hz": args.rate, "watchdog_timeout": args.watchdog_timeout or "auto", "states": n,
-               "answered": len(lat), **_percentiles(lat_ms), "load": args.load, "domain_id": claim.id,
-               "loadavg_1min": [load0, os.getloadavg()[0]],
-               "watchdog_periods": [round(x, 3) for x in stalls], "watchdog_periods_max": float(max(stalls)),
-               "watchdog_within_2_periods": bool(max(stalls) <= 2.0), **own}
-        if arrival:  # without this process's own wake-up: the command's arrival in its middleware
-            arr_ms = np.asarray(arrival) * 1e3
-            out.update(arrival_latency_p50_ms=float(np.percentile(arr_ms, 50)),
-                       arrival_latency_p99_ms=float(np.percentile(arr_ms, 99)))
+        st = last_status(2.0)
+        last = runs[-1]
+        out = {"rate_hz": args.rate, "watchdog_timeout": args.watchdog_timeout or "auto",
+               **{k: v for k, v in last.items() if k not in own}, "load": args.load, "domain_id": claim.id,
+               "loadavg_1min": [load0, os.getloadavg()[0]], "realtime_priority": args.realtime,
+               "bench_realtime_priority": bench_rt, "controller_realtime": st.get("realtime"),
+               "watchdog_periods": [round(x, 3) for x in stalls],
+               "watchdog_periods_max": float(max(stalls)) if stalls else None,
+               "watchdog_within_2_periods": bool(max(stalls) <= 2.0) if stalls else None, **own}
+        if args.repeat > 1:  # the summary of every run (the top-level percentiles: the last run's)
+            p99 = [x["latency_p99_ms"] for x in runs]
+            out.update(runs=args.repeat, runs_latency_p99_ms=p99, runs_latency_p999_ms=[x["latency_p999_ms"] for x in runs],
+                       runs_controller_p99_ms=[x["controller_take_to_publish_p99_ms"] for x in runs],
+                       runs_p99_within_2ms=sum(v is not None and v <= 2.0 for v in p99),
+                       runs_p999_within_5ms=sum(x["latency_p999_ms"] is not None and x["latency_p999_ms"] <= 5.0 for x in runs))
         print(f"latency state -> command at {args.rate:g} Hz with {args.load} busy processes: p50 "
               f"{_fmt(out['latency_p50_ms'])} ms, p99 {_fmt(out['latency_p99_ms'])} ms, p99.9 "
-              f"{_fmt(out['latency_p999_ms'])} ms ({len(lat)} of {n} answered within a period); the controller's own "
+              f"{_fmt(out['latency_p999_ms'])} ms ({out['answered']} of {n} answered within a period); the controller's own "
               f"take -> publish p50 {_fmt(out['controller_take_to_publish_p50_ms'])} ms, p99 "
               f"{_fmt(out['controller_take_to_publish_p99_ms'])} ms; watchdog: zero "
               f"command {', '.join(f'{x:.2f}' for x in stalls)} state periods after the last state")

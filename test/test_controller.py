@@ -245,6 +245,38 @@ def test_a_policy_topic_of_the_wrong_shape_is_refused(graph, tmp_path):
     rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0), "a command from the topic's policy", expect=[0.5])
 
 
+def test_realtime_scheduling_is_applied_or_its_refusal_said(graph, tmp_path):
+    """realtime_priority / cpu_affinity: in the status (every thread SCHED_FIFO, the process on
+    the core asked), or, where the OS refuses, the refusal in the log and status and the node runs
+    on; out-of-range values and a core not the node's: exit 2 naming the parameter."""
+    import os
+
+    g = graph
+    core = min(os.sched_getaffinity(0))
+    rig = Rig(g, tmp_path, "/c12", realtime_priority=5, cpu_affinity=[float(core)])
+    rig.send_until_commanded(_joint_state(0.0, 0.0, 0.0, 0.0), "a command under SCHED_FIFO", expect=[0.5])
+    rt = g.wait_json("/c12/controller/status", lambda d: d["commands"] >= 1)["realtime"]
+    assert rt["cpus"] == [core], rt
+    if rt["refused"]:
+        assert rt["priority"] == 0 and "CAP_SYS_NICE" in rt["refused"][0]
+        assert "running on without it" in rig.proc.log_text()
+    else:
+        assert rt["priority"] == 5
+        from maxdt_ros.ros.realtime import current
+
+        pid = rig.proc.proc.pid
+        tids = os.listdir(f"/proc/{pid}/task")
+        assert tids and all(current(int(t)) == ("fifo", 5) for t in tids)
+        assert os.sched_getaffinity(pid) == {core}
+    for label, params, needle in [("c13", {"realtime_priority": 100}, "parameter 'realtime_priority'"),
+                                  ("c14", {"cpu_affinity": [100000.0]}, "parameter 'cpu_affinity' = [100000.0]")]:
+        p = g.start("controller", namespace=f"/{label}", label=label,
+                    parameters={"policy_file": str(_policy(tmp_path)), "joints": ["cart", "pole"],
+                                "state_topic": f"/{label}/s", **params})
+        assert p.proc.wait(timeout=START) == 2, p.log_text()
+        assert needle in p.log_text(), p.log_text()
+
+
 def test_bench_controller_watchdog_fires_on_every_stall():
     # behaviour only: every stall of the bench's robot trips the watchdog and the bench says how
     # late, in state periods; how late on a loaded machine is a speed goal, read from the bench's

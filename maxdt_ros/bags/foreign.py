@@ -176,6 +176,7 @@ class StateMap:
         self.offsets = np.zeros(self.m) if offsets is None else np.asarray(offsets, dtype=np.float64)
         self.wrap = dict(wrap or {})
         self._affine = bool(np.any(self.gains != 1.0) or np.any(self.offsets != 0.0))
+        self._gains_l, self._offsets_l = self.gains.tolist(), self.offsets.tolist()
         self._names_key = None  # the JointState name list the index below was built for
         self._index: list[tuple[int, str]] = []
 
@@ -312,6 +313,28 @@ class StateMap:
     def __call__(self, msg) -> np.ndarray:
         """The state vector (m,) of one message; :class:`StateMapError` naming what is missing."""
         return self.transform(self.raw(msg))
+
+    def values(self, msg) -> list:
+        """The state of one message as a list of floats, the same doubles as ``self(msg)``: a
+        controller's hot path, where numpy's per-call overhead is most of the work (JointState in
+        plain floats; the other kinds through :meth:`__call__`)."""
+        if self.kind != "joint_state":
+            return self(msg).tolist()
+        names = tuple(msg.name)
+        if names != self._names_key:
+            self._joint_state(msg)  # builds the index, or names what is missing
+        pos, vel = msg.position, msg.velocity
+        out = []
+        for c, (i, field) in enumerate(self._index):
+            arr = pos if field == "position" else vel
+            if i >= len(arr):
+                return self(msg).tolist()  # raises, naming the field
+            out.append(float(arr[i]))
+        if self._affine:
+            out = [(v - o) * g for v, o, g in zip(out, self._offsets_l, self._gains_l)]
+        for i, (c, period) in self.wrap.items():
+            out[i] = _wrap_float(out[i], c, period)
+        return out
 
     def raw(self, msg) -> np.ndarray:
         """The readings (m,) of one message, before the offsets, gains and wrapping."""
@@ -607,6 +630,14 @@ def _resample(t: np.ndarray, S: np.ndarray, A: np.ndarray, dt: float, wrap: dict
     for i, (c, period) in wrap.items():
         states[:, i] = wrap_about(states[:, i], c, period)
     return states, actions
+
+
+def _wrap_float(x: float, centre: float, period: float) -> float:
+    """:func:`wrap_about` of one float, the same double (Python's float ``%`` and ``np.mod`` both
+    take the divisor's sign from C's fmod)."""
+    half = 0.5 * period
+    d = x - centre
+    return centre + (d + half) % period - half if (d < -half or d >= half) else x
 
 
 def wrap_about(x, centre: float, period: float) -> np.ndarray:

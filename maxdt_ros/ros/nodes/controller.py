@@ -44,8 +44,10 @@ from :meth:`ControllerNode.close` if the loop never ran), so that a robot under 
 convention does not keep pushing the last command.
 
 The state path runs in a wait-set loop in the main thread (lowest latency, and the watchdog's
-deadline is the wait's timeout); parameters, the policy topic and diagnostics are spun by an
-executor in a second thread.
+deadline is the wait's timeout), in plain floats (:meth:`StateMap.values`); parameters, the policy
+topic and diagnostics are spun by an executor in a second thread. On a busy computer:
+``realtime_priority`` (SCHED_FIFO for every thread), ``cpu_affinity`` and ``lock_memory``
+(:mod:`maxdt_ros.ros.realtime`; a refusal by the OS is said once and the node runs on).
 """
 
 from __future__ import annotations
@@ -303,6 +305,7 @@ class ControllerNode(Node):
         self._paused_zero_sent = False
         self._final_sent = False
         self._started = time.monotonic()
+        self.realtime = {"priority": 0, "cpus": None, "memory_locked": False, "refused": []}
         self._create_entities()
         self._spin = None
         when = "on each state" if not p["rate"] else f"{p['rate']:g} Hz"
@@ -500,7 +503,7 @@ class ControllerNode(Node):
                 "watchdog_timeout": self._watchdog_timeout(),
                 "latency_p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
                 "latency_p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
-                "last_error": self._last_error}
+                "realtime": self.realtime, "last_error": self._last_error}
 
     def _publish_status(self) -> None:
         with self._diag_lock:
@@ -547,14 +550,14 @@ class ControllerNode(Node):
         self._cmd_pub.publish(self._cmd)
         self.counters["commands"] += 1
 
-    def _command_of(self, policy, state: np.ndarray) -> list | None:
+    def _command_of(self, policy, state: list) -> list | None:
         """The command of ``state`` under ``policy``, or None (refused: not finite)."""
         return self.shape.command(policy.mean(state))
 
-    def _refuse_command(self, state: np.ndarray) -> None:
+    def _refuse_command(self, state: list) -> None:
         self._refuse_state("command_not_finite",
                            f"state refused: the policy's command from it is not finite (θᵀΦ(s) overflows; state "
-                           f"{np.array2string(state, precision=3, max_line_width=200)}) on {self._state_sub.topic_name}")
+                           f"{np.array2string(np.asarray(state), precision=3, max_line_width=200)}) on {self._state_sub.topic_name}")
 
     def _imu_problem(self, msg) -> str | None:
         cov = msg.orientation_covariance
@@ -566,9 +569,9 @@ class ControllerNode(Node):
             return f"Imu orientation is not a unit quaternion (norm {norm:.3g}{': no orientation' if norm == 0 else ''})"
         return None
 
-    def _take_states(self, msg_type) -> tuple[np.ndarray | None, float, float]:
-        """The newest valid state of what the subscription holds, its take time (perf_counter) and
-        when it was published (monotonic; see :meth:`_published_at`)."""
+    def _take_states(self, msg_type) -> tuple[list | None, float, float]:
+        """The newest valid state of what the subscription holds (m floats), its take time
+        (perf_counter) and when it was published (monotonic; see :meth:`_published_at`)."""
         h = self._state_sub.handle
         newest, t_taken, t_pub = None, 0.0, 0.0
         topic = self._state_sub.topic_name
@@ -586,15 +589,15 @@ class ControllerNode(Node):
                                                              f"would be wrong")
                     continue
             try:
-                s = self.state_map(msg)
+                s = self.state_map.values(msg)  # plain floats: the same doubles as state_map(msg)
             except StateMapError as exc:
                 self._last_map_error = str(exc)
                 self._refuse_state("state_map", f"state refused: {exc}")
                 continue
-            if not all(map(math.isfinite, s.tolist())):
-                bad = int(np.argwhere(~np.isfinite(s))[0][0])
+            if not all(map(math.isfinite, s)):
+                bad = next(i for i, v in enumerate(s) if not math.isfinite(v))
                 self._refuse_state("non_finite", f"state refused: non-finite {self.system.state_names[bad]} = "
-                                                 f"{float(s[bad])!r} on {topic}")
+                                                 f"{s[bad]!r} on {topic}")
                 continue
             if newest is not None:
                 self.counters["skipped_states"] += 1
@@ -613,7 +616,7 @@ class ControllerNode(Node):
             return now
         return now - age if 0.0 <= age < 1.0 else now
 
-    def _on_valid_state(self, s: np.ndarray, now: float) -> None:
+    def _on_valid_state(self, s: list, now: float) -> None:
         self._valid_states += 1
         if self._last_state_time is not None and not self._stale:
             self._periods.append(now - self._last_state_time)
@@ -652,7 +655,7 @@ class ControllerNode(Node):
         self._publish_status()
         return control != "stop"
 
-    def _on_state(self, s: np.ndarray, t_taken: float, t_pub: float, period) -> None:
+    def _on_state(self, s: list, t_taken: float, t_pub: float, period) -> None:
         """A valid state: its command (on each state) or the one to send at the next tick."""
         with self._lock:
             policy = self.policy
@@ -797,9 +800,28 @@ class ControllerNode(Node):
 
     # ----------------------------------------------------------------- run
 
+    def _realtime(self) -> None:
+        """``realtime_priority``, ``cpu_affinity``, ``lock_memory`` (:mod:`maxdt_ros.ros.realtime`), and
+        the collector frozen: applied once every thread exists, each refusal said once."""
+        from .. import realtime
+
+        p = self.p
+        cpus = [int(c) for c in p["cpu_affinity"]] if p["cpu_affinity"] else None
+        try:
+            self.realtime = realtime.apply(p["realtime_priority"], cpus, p["lock_memory"])
+        except ValueError as exc:
+            raise ParameterError(f"parameter 'cpu_affinity' = {p['cpu_affinity']!r}: {exc}") from None
+        for why in self.realtime["refused"]:
+            self.get_logger().warning(f"{why}; running on without it")
+        if self.realtime["priority"] or self.realtime["cpus"] or self.realtime["memory_locked"]:
+            self.get_logger().info(f"real-time: SCHED_FIFO {self.realtime['priority'] or 'off'}, cores "
+                                   f"{self.realtime['cpus'] or 'any'}, memory "
+                                   f"{'locked' if self.realtime['memory_locked'] else 'not locked'}")
+
     def run(self) -> int:
         self._publish_status()
         self._spin = BackgroundSpin(self)
+        self._realtime()
         return self._loop()
 
     def close(self) -> None:

@@ -58,6 +58,15 @@ PARAMETERS = [
     Param("control", "run", "str", "run, pause (no commands; one safe command on pausing) or stop (one safe "
           "command, then exit 0); changeable at run time: ros2 param set /controller control pause",
           one_of(*CONTROL_VALUES)),
+    Param("realtime_priority", 0, "int", "SCHED_FIFO priority (1-99) for every thread of the node (its middleware's "
+          "receive threads too), as ros2_control's loop runs; 0: the default scheduler. Where the OS refuses "
+          "(no CAP_SYS_NICE or rtprio limit) the node says so once and runs on", lambda v: None if 0 <= v <= 99
+          else "must be 0 (off) or a SCHED_FIFO priority in 1-99"),
+    Param("cpu_affinity", None, "float_list", "the cores (integers) to pin the node to, e.g. [1] beside a robot "
+          "driver on [0]; unset: any", lambda v: None if v and all(float(c).is_integer() and c >= 0 for c in v)
+          else "must be a non-empty list of core numbers (integers >= 0)"),
+    Param("lock_memory", False, "bool", "mlockall the node's memory (no page faults in the loop; needs a "
+          "memlock limit or CAP_IPC_LOCK, else said once and the node runs on)"),
     Param("diagnostics_rate", 1.0, "float", "~/status (JSON) and /diagnostics (DiagnosticArray) are published "
           "this often, and at once on a change (stale, resumed, paused, refused)",
           lambda v: None if math.isfinite(v) and 1e-3 <= v <= 1e3 else "must be a number in [0.001, 1000]"),
