@@ -425,11 +425,12 @@ def initialise_target(target_env: BatchedEnv, source_env: BatchedEnv, source_pol
 
 def start_policy(name: str, cfg: TransferConfig, target_system: System, random_policy: LinearGaussianPolicy,
                  source_policy: LinearGaussianPolicy | None = None, mapping: InterStateMapping | None = None,
-                 source_system: System | None = None, target_traces=None) -> LinearGaussianPolicy:
+                 source_system: System | None = None, target_traces=None, arx_fit=None) -> LinearGaussianPolicy:
     """The policy a start of :data:`INIT_STARTS` names (``random``, ``zero``, ``mapped``, ``source``, ``arx``).
 
     ``arx``: the LQR (projected to a static gain) of a delay-aware ARX model of the target
-    alignment traces (:func:`~maxdt_ros.core.sysid.fit_arx`): the ``model_arx`` row's first policy.
+    alignment traces (:func:`~maxdt_ros.core.sysid.fit_arx`): the ``model_arx`` row's first policy;
+    ``arx_fit`` (a callable giving that model, e.g. one fit shared with the model check) replaces the fit.
 
     ``mapped``: C · π*_S(χ_S⁺ s_T) with C = :func:`~maxdt_ros.core.handover.action_map`, else
     the target gain the aligner reports for following its reflection; a mapping with neither
@@ -442,7 +443,7 @@ def start_policy(name: str, cfg: TransferConfig, target_system: System, random_p
         return LinearGaussianPolicy.zeros(tsys.state_dim, tsys.action_dim, trace_sigma(tsys, cfg.sigma),
                                           random_policy.features)
     if name == "arx":
-        return arx_policy(tsys, target_traces, random_policy.sigma)
+        return arx_policy(tsys, target_traces, random_policy.sigma, model=arx_fit() if arx_fit else None)
     if source_policy is None:
         raise ValueError(f"start {name!r} needs the source policy")
     if name == "source":
@@ -475,13 +476,33 @@ def arx_model(target_system: System, target_traces):
     return fit_arx(_traces(target_traces), target_system, ridge=DEFAULTS["ridge"], region=DEFAULTS["region"])
 
 
-def arx_policy(target_system: System, target_traces, sigma) -> LinearGaussianPolicy:
-    """The ``arx`` start (see :func:`start_policy`); ValueError where the traces are missing or no
-    static gain stabilises the fitted model."""
+def arx_policy(target_system: System, target_traces, sigma, model=None) -> LinearGaussianPolicy:
+    """The ``arx`` start (see :func:`start_policy`; ``model``: that fit, made already); ValueError
+    where the traces are missing or no static gain stabilises the fitted model."""
     from .lqr import lqr_policy
     from .sysid import arx_lqr
 
-    return lqr_policy(target_system, sigma, solution=arx_lqr(arx_model(target_system, target_traces), target_system))
+    if model is None:
+        model = arx_model(target_system, target_traces)
+    return lqr_policy(target_system, sigma, solution=arx_lqr(model, target_system))
+
+
+class _Once:
+    """``fn()`` computed on the first call and returned (or raised) again on every later one."""
+
+    def __init__(self, fn) -> None:
+        self.fn, self.done, self.value, self.error = fn, False, None, None
+
+    def __call__(self):
+        if not self.done:
+            self.done = True
+            try:
+                self.value = self.fn()
+            except ValueError as exc:
+                self.error = exc
+        if self.error is not None:
+            raise self.error
+        return self.value
 
 
 def trace_sigma(system: System, sigma) -> np.ndarray:
@@ -552,7 +573,10 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
     all of them), while noise of one or two starts leaves the choice to the cost.
     """
     tsys, ssys = target_env.system, source_env.system
-    kw = dict(source_policy=source_policy, mapping=mapping, source_system=ssys, target_traces=target_traces)
+    # one ARX fit for the arx start and the model check (the same traces give the same model)
+    arx_fit = _Once(lambda: arx_model(tsys, target_traces))
+    kw = dict(source_policy=source_policy, mapping=mapping, source_system=ssys, target_traces=target_traces,
+              arx_fit=arx_fit)
     method = cfg.init_method
     # π*_S as it is is no candidate between tasks of other dims (recorded as None)
     usable = [c for c in cfg.candidates if c != "source" or source_policy.theta.shape == random_policy.theta.shape]
@@ -589,7 +613,7 @@ def initial_target_policy(target_env: BatchedEnv, source_env: BatchedEnv, source
     if usable:
         starts = tsys.check_states(start_states)[:cfg.select_starts]
         first = method if method != "none" else cfg.init_start
-        check = _ModelCheck(cfg, tsys, target_traces, starts) if first == "arx" and theta0 is not None else None
+        check = _ModelCheck(cfg, tsys, arx_fit, starts) if first == "arx" and theta0 is not None else None
         pols, scored = {}, {}
         for name in [first] + usable:
             if name in pols or name in selection:
@@ -628,7 +652,7 @@ class _ModelCheck:
     so they spend no target episode (and no fall). Where it does not agree (a model the traces
     got wrong: the quadrotor's from short traces) every candidate is run on the target."""
 
-    def __init__(self, cfg: TransferConfig, tsys: System, target_traces, starts: np.ndarray) -> None:
+    def __init__(self, cfg: TransferConfig, tsys: System, arx_fit, starts: np.ndarray) -> None:
         self.factor = cfg.model_check
         self.record: dict = {}
         self.valid = False
@@ -636,7 +660,7 @@ class _ModelCheck:
             return
         from .sysid import ARXEnv
 
-        self.env = ARXEnv(arx_model(tsys, target_traces), tsys)
+        self.env = ARXEnv(arx_fit(), tsys)
         self.starts = starts
         self.reward = bounded_reward(self.env)
 
