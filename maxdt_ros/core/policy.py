@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ["FEATURE_MAPS", "feature_map", "LinearGaussianPolicy"]
+__all__ = ["FEATURE_MAPS", "feature_map", "GainShape", "LinearGaussianPolicy"]
 
 
 def _state(s: np.ndarray) -> np.ndarray:
@@ -33,8 +33,24 @@ def feature_map(name: str) -> tuple[Callable[[np.ndarray], np.ndarray], Callable
         raise ValueError(f"unknown feature map {name!r}; known: {', '.join(FEATURE_MAPS)}") from None
 
 
+class GainShape:
+    """What the shape of a gain ``self.theta`` (n_features, k) under its feature map
+    (``self._n_features``: state dims -> features) says: shared by every policy class."""
+
+    @property
+    def n_features(self) -> int:
+        return self.theta.shape[0]
+
+    @property
+    def action_dim(self) -> int:
+        return self.theta.shape[1]
+
+    def state_dim_ok(self, state_dim: int) -> bool:
+        return self._n_features(state_dim) == self.n_features
+
+
 @dataclass
-class LinearGaussianPolicy:
+class LinearGaussianPolicy(GainShape):
     """``a = θᵀΦ(s) + ε``, ``ε ~ N(0, diag(σ²))``.
 
     Parameters
@@ -73,17 +89,6 @@ class LinearGaussianPolicy:
         """θ with i.i.d. ``N(0, scale²)`` entries: the paper's "randomly initialised" policy."""
         n = feature_map(features)[1](state_dim)
         return cls(scale * rng.standard_normal((n, action_dim)), sigma, features)
-
-    @property
-    def n_features(self) -> int:
-        return self.theta.shape[0]
-
-    @property
-    def action_dim(self) -> int:
-        return self.theta.shape[1]
-
-    def state_dim_ok(self, state_dim: int) -> bool:
-        return self._n_features(state_dim) == self.n_features
 
     def phi(self, s: np.ndarray) -> np.ndarray:
         f = self._phi(np.asarray(s, dtype=np.float64))

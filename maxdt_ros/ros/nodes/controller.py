@@ -66,7 +66,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, String
 
 from ...bags.foreign import StateMap, StateMapError
-from ...core.policy import FEATURE_MAPS, feature_map
+from ...core.policy import FEATURE_MAPS, GainShape, feature_map
 from ...core.policy_file import read_policy_document
 from ...core.systems import make_system, system_names
 from .. import qos
@@ -115,7 +115,7 @@ def auto_watchdog_timeout(periods) -> float:
     return min(t, AUTO_CEILING_S)
 
 
-class MeanPolicy:
+class MeanPolicy(GainShape):
     """The mean ``θᵀΦ(s)`` of a linear policy: all the controller uses (σ, the exploration noise,
     is not; so a deterministic policy runs). ``theta`` (n_features, k), finite; ``features`` a name
     of :data:`~maxdt_ros.core.policy.FEATURE_MAPS`."""
@@ -133,17 +133,6 @@ class MeanPolicy:
         # the hot path in plain floats (a few multiply-adds: numpy's per-call overhead is most of it)
         self._rows = theta.T.tolist()
         self._bias = features == "state_bias"
-
-    @property
-    def n_features(self) -> int:
-        return self.theta.shape[0]
-
-    @property
-    def action_dim(self) -> int:
-        return self.theta.shape[1]
-
-    def state_dim_ok(self, state_dim: int) -> bool:
-        return self._n_features(state_dim) == self.n_features
 
     def mean(self, s) -> list:
         """The action (k values) of one state (m values); inf or NaN where θᵀΦ(s) overflows (no
