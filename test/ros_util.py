@@ -74,8 +74,10 @@ class Graph:
         self.procs.append(proc)
         return proc
 
-    def stop_all(self) -> dict[str, int]:
-        return stop_all(self.procs)
+    def stop_all(self, **graces) -> dict[str, int]:
+        """SIGINT every process started here, then SIGTERM, then SIGKILL (``sigint_grace``,
+        ``sigterm_grace``: :func:`~maxdt_ros.ros.process.stop_all`'s); their exit codes by name."""
+        return stop_all(self.procs, **graces)
 
     # -------------------------------------------------------------- waiting
 

@@ -139,7 +139,10 @@ def test_every_executable_in_the_root_namespace(graph, tmp_path):
     assert topics["/diagnostics"] == ["diagnostic_msgs/msg/DiagnosticArray"], topics["/diagnostics"]
     for t in statuses:
         assert topics[t] == ["std_msgs/msg/String"], (t, topics[t])
-    codes = g.stop_all()
+    # fourteen processes stopping at once on two cores: at a load of 4 one simulator had printed
+    # "interrupted: exiting" and was still closing when the default 5 s grace ran out (SIGKILLed);
+    # what is tested is that each exits 0 on SIGINT, so each gets the time its exit takes
+    codes = g.stop_all(sigint_grace=60.0)
     for label, proc in running.items():
         text = proc.log_text()
         assert codes[label] == 0 and proc.stop_signal == "SIGINT", f"{label}: rc {codes[label]}:\n{text[-3000:]}"
