@@ -19,7 +19,6 @@ import argparse
 import json
 import sys
 import time
-import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -28,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_default_row import CANDIDATES as ROW_CANDIDATES, VARIANTS, _seeds  # noqa: E402
+from bench_default_row import CANDIDATES as ROW_CANDIDATES, VARIANTS, _seeds, dev_tasks, quietly  # noqa: E402
 from maxdt_ros.core import metrics  # noqa: E402
 from maxdt_ros.core.env import InProcessEnv  # noqa: E402
 from maxdt_ros.core.pg import evaluate, rollout  # noqa: E402
@@ -92,13 +91,8 @@ def main() -> None:
         ap.error(f"unknown candidate {unknown[0]!r}; known: {', '.join(CANDIDATES)}")
     t0 = time.perf_counter()
     out = {"seeds": seeds, "candidates": {c: CANDIDATES[c] for c in cands}, "tasks": {}}
-    for label in [t for t in args.tasks.split(",") if t]:
-        scenario, over = VARIANTS.get(label, (label, None))
-        if label not in VARIANTS and label not in suite.SCENARIOS:
-            ap.error(f"unknown task {label!r}")
-        with warnings.catch_warnings(), np.errstate(over="ignore", invalid="ignore"):
-            warnings.simplefilter("ignore")
-            out["tasks"][label] = run_task(scenario, over, seeds, cands)
+    for label, scenario, over in dev_tasks(args.tasks, ap.error):
+        out["tasks"][label] = quietly(run_task, scenario, over, seeds, cands)
         print(f"{label}: " + "; ".join(f"{c} {v['median_lcr0']:.2f} ({v['within_2x']}/{len(seeds)}, {v['episodes']} ep"
                                        + (f", model valid {v['model_valid']}" if v.get('model_valid') is not None else "") + ")"
                                        for c, v in out["tasks"][label].items()), file=sys.stderr, flush=True)

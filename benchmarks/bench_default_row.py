@@ -86,6 +86,26 @@ def _seeds(text: str) -> list[int]:
     return [int(x) for x in text.split(",")]
 
 
+def dev_tasks(text: str, error) -> list[tuple[str, str, dict | None]]:
+    """(label, scenario, overrides) of each comma-separated dev task: a :data:`VARIANTS` label or a
+    scenario name; ``error(message)`` (argparse's) for anything else."""
+    out = []
+    for label in [t for t in text.split(",") if t]:
+        if label not in VARIANTS and label not in suite.SCENARIOS:
+            error(f"unknown task {label!r}")
+        out.append((label, *VARIANTS.get(label, (label, None))))
+    return out
+
+
+def quietly(fn, *args):
+    """``fn(*args)`` with numpy's overflow warnings and Python's warnings silenced (diverging candidates)."""
+    import warnings
+
+    with warnings.catch_warnings(), np.errstate(over="ignore", invalid="ignore"):
+        warnings.simplefilter("ignore")
+        return fn(*args)
+
+
 def _row_stats(rec: dict, j_star: float) -> dict:
     i = rec["episodes"].index(rec["start_episodes"])
     e, ok = metrics.episodes_to_threshold(rec["episodes"], rec["curve"], 2.0 * j_star)

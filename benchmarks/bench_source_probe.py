@@ -25,8 +25,6 @@ import argparse
 import json
 import sys
 import time
-import warnings
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +32,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_default_row import VARIANTS, _seeds  # noqa: E402
+from bench_default_row import VARIANTS, _seeds, dev_tasks, quietly  # noqa: E402
 from maxdt_ros.core import metrics  # noqa: E402
 from maxdt_ros.core.env import InProcessEnv  # noqa: E402
 from maxdt_ros.core.pg import bounded_reward, evaluate, rollout  # noqa: E402
@@ -110,13 +108,8 @@ def main() -> None:
         ap.error(f"--k: comma-separated positive integers, got {args.k!r}")
     t0 = time.perf_counter()
     out = {"seeds": seeds, "k": ks, "tasks": {}}
-    for label in [t for t in args.tasks.split(",") if t]:
-        scenario, over = VARIANTS.get(label, (label, None))
-        if label not in VARIANTS and label not in suite.SCENARIOS:
-            ap.error(f"unknown task {label!r}")
-        with warnings.catch_warnings(), np.errstate(over="ignore", invalid="ignore"):
-            warnings.simplefilter("ignore")
-            res = run_task(scenario, over, seeds, ks)
+    for label, scenario, over in dev_tasks(args.tasks, ap.error):
+        res = quietly(run_task, scenario, over, seeds, ks)
         if res is None:
             continue
         out["tasks"][label] = res
